@@ -1,0 +1,95 @@
+"""Execute the numbered notebooks headless (papermill), as ``make reproduce`` and the tests do.
+
+A notebook's first code cell is tagged ``parameters``; papermill injects overrides after it
+(``QUICK=True`` in the tests, data/figure folders). A cell that raises makes
+:func:`run_notebook` raise :class:`papermill.PapermillExecutionError`, so a failing notebook
+fails the suite and the reproduction.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["NotebookRun", "list_notebooks", "run_notebook", "run_all"]
+
+log = logging.getLogger(__name__)
+
+_NUMBERED = re.compile(r"^(\d\d)_.+\.ipynb$")
+
+
+@dataclass(frozen=True)
+class NotebookRun:
+    """One executed notebook: where it came from, where the executed copy is, how long it took."""
+
+    source: Path
+    output: Path
+    parameters: dict
+    wall_s: float
+
+
+def list_notebooks(folder: str | Path) -> list[Path]:
+    """The numbered notebooks ``NN_name.ipynb`` of ``folder`` in reading order."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"notebook folder {folder} does not exist")
+    return sorted(p for p in folder.iterdir() if _NUMBERED.match(p.name))
+
+
+def run_notebook(source: str | Path, output: str | Path, parameters: dict | None = None,
+                 *, timeout_s: float = 1800.0, cwd: str | Path | None = None) -> NotebookRun:
+    """Execute ``source`` headless into ``output`` with papermill.
+
+    Parameters
+    ----------
+    source, output : path
+        Notebook to run and where to write the executed copy.
+    parameters : dict, optional
+        Overrides injected after the cell tagged ``parameters``.
+    timeout_s : float
+        Per-cell timeout in seconds.
+    cwd : path, optional
+        Working directory of the kernel; defaults to the notebook's folder, so relative paths
+        such as ``../data`` mean the same as in JupyterLab.
+
+    Raises
+    ------
+    papermill.PapermillExecutionError
+        If a cell raises.
+    """
+    import papermill  # heavy; imported only when notebooks are executed
+
+    source, output = Path(source), Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    parameters = dict(parameters or {})
+    env_backup = os.environ.get("MPLBACKEND")
+    os.environ["MPLBACKEND"] = "Agg"  # headless
+    t0 = time.perf_counter()
+    try:
+        log.info("executing %s -> %s with %s", source, output, parameters)
+        papermill.execute_notebook(
+            str(source), str(output), parameters=parameters, kernel_name="python3",
+            cwd=str(cwd or source.parent), progress_bar=False, execution_timeout=timeout_s,
+            log_output=False,
+        )
+    finally:
+        if env_backup is None:
+            os.environ.pop("MPLBACKEND", None)
+        else:
+            os.environ["MPLBACKEND"] = env_backup
+    wall = time.perf_counter() - t0
+    log.info("%s done in %.1f s", source.name, wall)
+    return NotebookRun(source, output, parameters, wall)
+
+
+def run_all(folder: str | Path, out_dir: str | Path, parameters: dict | None = None,
+            **kwargs) -> list[NotebookRun]:
+    """Execute every numbered notebook of ``folder`` in order; stop at the first that fails."""
+    runs = []
+    for nb in list_notebooks(folder):
+        runs.append(run_notebook(nb, Path(out_dir) / nb.name, parameters, **kwargs))
+    return runs

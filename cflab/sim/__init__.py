@@ -1,0 +1,1 @@
+"""Digital twin of the thesis bench: catheter mechanics, camera, sensor and actuators."""

@@ -1,0 +1,1 @@
+"""Vision: camera models, calibration, feature extraction."""

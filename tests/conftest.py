@@ -1,0 +1,24 @@
+"""Shared fixtures: a scratch data/figures tree for notebook runs, quick-mode parameters."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def notebook_workspace(tmp_path_factory) -> dict:
+    """One data/ and figures/ folder shared by all notebooks of a test session (run in order)."""
+    root = tmp_path_factory.mktemp("nbws")
+    (root / "data").mkdir()
+    (root / "figures").mkdir()
+    return {"root": root, "data": root / "data", "figures": root / "figures",
+            "executed": root / "executed"}

@@ -1,0 +1,68 @@
+"""Every numbered notebook executes headless in quick mode; a notebook that raises fails the suite."""
+
+from __future__ import annotations
+
+import json
+
+import nbformat
+import papermill
+import pytest
+
+from cflab.notebooks import list_notebooks, run_notebook
+from cflab.report import write_report
+
+from .conftest import REPO
+
+NOTEBOOKS = list_notebooks(REPO / "notebooks")
+
+
+def test_notebooks_exist_and_are_numbered():
+    names = [p.name for p in NOTEBOOKS]
+    assert names and names[0] == "00_overview.ipynb"
+    numbers = [int(n[:2]) for n in names]
+    assert numbers == sorted(set(numbers)), "notebook numbers must be unique and ordered"
+
+
+@pytest.mark.parametrize("nb", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_has_tagged_parameters_cell(nb):
+    book = nbformat.read(nb, as_version=4)
+    code = [c for c in book.cells if c.cell_type == "code"]
+    assert code, f"{nb.name} has no code cell"
+    assert "parameters" in code[0].metadata.get("tags", []), \
+        f"{nb.name}: first code cell must be tagged 'parameters'"
+    for name in ("BACKEND", "QUICK", "SEED"):
+        assert f"{name} =" in code[0].source, f"{nb.name}: parameters cell lacks {name}"
+    assert all(not c.get("outputs") for c in code), f"{nb.name} is committed with outputs"
+
+
+@pytest.mark.notebooks
+@pytest.mark.parametrize("nb", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_runs_in_quick_mode(nb, notebook_workspace):
+    ws = notebook_workspace
+    run = run_notebook(nb, ws["executed"] / nb.name, {
+        "QUICK": True, "DATA_DIR": str(ws["data"]), "FIGURES_DIR": str(ws["figures"])})
+    executed = nbformat.read(run.output, as_version=4)
+    errors = [o for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", [])
+              if o.get("output_type") == "error"]
+    assert not errors
+    frag = ws["figures"] / "report" / f"{nb.stem}.json"
+    assert frag.exists(), f"{nb.name} did not record its REPORT.md section"
+    assert json.loads(frag.read_text())["quick"] is True
+
+
+def test_report_assembles_fragments(notebook_workspace, tmp_path):
+    from cflab.report import ReportSection
+
+    s = ReportSection("99_demo", "Demo", tmp_path, backend="twin", quick=False)
+    s.number("Table 9.9", "MAE (N)", "0.0123", "0.012", "demo row")
+    s.save()
+    text = write_report(tmp_path).read_text()
+    assert "| Table 9.9 | MAE (N) | 0.0123 | 0.012 | demo row |" in text
+    assert "thesis (quoted)" in text and "digital twin" in text
+
+
+def test_failing_notebook_fails(tmp_path):
+    """The harness raises when a cell raises, so a broken notebook fails the suite."""
+    with pytest.raises(papermill.PapermillExecutionError, match="deliberate failure"):
+        run_notebook(REPO / "tests" / "fixtures" / "raises.ipynb", tmp_path / "out.ipynb",
+                     {"QUICK": True})
