@@ -2,6 +2,7 @@
 
 Commands
 --------
+acquire     run the acquisition protocol (twin or bench) into a data-set folder
 reproduce   execute every notebook in order (headless) and write figures/REPORT.md
 report      rebuild figures/REPORT.md from the fragments the notebooks wrote
 version     print the cflab version
@@ -39,6 +40,21 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_acquire(args: argparse.Namespace) -> int:
+    from .acquisition import AcquisitionPlan, acquire
+    from .rigs import open_rig
+
+    backend = {"sim": "twin"}.get(args.backend, args.backend)
+    plan = AcquisitionPlan(n_samples=args.n_samples, microsteps_per_sample=args.microsteps,
+                           cycles=args.cycles)
+    with open_rig(args.config, backend=backend, seed=args.seed) as rig:
+        res = acquire(rig, args.out, plan, seed=args.seed, resume=args.resume,
+                      overwrite=args.overwrite, progress=not args.no_progress)
+    sys.stdout.write(f"{res.n_samples} samples in {res.path} ({res.n_new} new, "
+                     f"{res.wall_s:.1f} s, seed {res.seed}, backend {backend})\n")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from .report import write_report
 
@@ -60,6 +76,20 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--only", nargs="*", help="notebook number prefixes to run, e.g. 00 02")
     r.set_defaults(func=_cmd_reproduce)
 
+    a = sub.add_parser("acquire", help="acquire a data set (crash-safe, resumable)")
+    a.add_argument("--backend", default="sim", choices=["sim", "twin", "hardware"],
+                   help="sim/twin: the digital twin (default); hardware: the bench")
+    a.add_argument("--config", default=None, help="rig file (TOML/JSON); default: twin defaults")
+    a.add_argument("--n-samples", type=int, default=2000)
+    a.add_argument("--microsteps", type=int, default=3, help="micro-steps per sample")
+    a.add_argument("--cycles", type=int, default=0, help="loading/unloading cycles (0: one ramp)")
+    a.add_argument("--out", required=True, help="data-set folder, e.g. data/uniplanar")
+    a.add_argument("--seed", type=int, default=0)
+    a.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    a.add_argument("--overwrite", action="store_true", help="replace a different data set")
+    a.add_argument("--no-progress", action="store_true", help="no progress bar")
+    a.set_defaults(func=_cmd_acquire)
+
     rep = sub.add_parser("report", help="rebuild figures/REPORT.md from the fragments")
     rep.add_argument("--figures", default="figures")
     rep.set_defaults(func=_cmd_report)
@@ -70,4 +100,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    return int(args.func(args) or 0)
+    from .devices import DeviceError
+
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, DeviceError, FileNotFoundError, NotImplementedError) as exc:
+        log.error("%s", exc)
+        return 2

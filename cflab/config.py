@@ -120,7 +120,10 @@ class CatheterConfig:
     """The deflectable distal shaft, modelled as an inextensible elastica.
 
     Defaults from published 7 Fr measurements (DIGEST.md): flexible length 65 mm, EI 4.3e-4 N·m²
-    at small deflection, 2.33 mm outer diameter.
+    at small deflection stiffening to 6.8e-4 N·m² at a 1 rad tip angle, 2.33 mm outer
+    diameter. ``stiffening_m = 0.0312`` reproduces that stiffening: under a lateral tip load
+    that turns the tip by 1 rad, a linear elastica would need EI = 6.8e-4 N·m² to carry the
+    same load (checked in ``tests/test_twin.py``).
 
     Parameters
     ----------
@@ -136,7 +139,7 @@ class CatheterConfig:
 
     length_m: float = 0.065
     ei_Nm2: float = 4.3e-4
-    stiffening_m: float = 0.0
+    stiffening_m: float = 0.0312
     diameter_m: float = 2.33e-3
 
     def __post_init__(self) -> None:
@@ -161,12 +164,14 @@ class ContactConfig:
         at the first sample).
     """
 
-    face_angle_deg: float = 30.0
+    face_angle_deg: float = 55.0
     mu: float = 0.3
     gap_m: float = 0.0
+    face_centre_offset_m: float = -0.010
 
     def __post_init__(self) -> None:
         _finite("contact.face_angle_deg", self.face_angle_deg)
+        _finite("contact.face_centre_offset_m", self.face_centre_offset_m)
         _check(-80.0 <= self.face_angle_deg <= 80.0, "contact.face_angle_deg",
                "must lie in [-80, 80] degrees", self.face_angle_deg)
         _nonneg("contact.mu", self.mu)
@@ -242,8 +247,8 @@ class SensorConfig:
 
     adc_bits: int = 16
     adc_range_V: float = 10.0
-    gauge_noise_V: float = 0.004
-    drift_V: float = 0.004
+    gauge_noise_V: float = 0.0015
+    drift_V: float = 0.001
     drift_period_s: float = 900.0
     samples_per_read: int = 4
 

@@ -1,0 +1,180 @@
+"""The thesis's acquisition protocol (Fig 2.3), one hardware-agnostic loop.
+
+For each sample: command the stage (micro-steps), block until the move is acknowledged (the
+firmware or twin settles before acknowledging), optionally settle more on the host, grab a
+frame, read the forces, store image and forces atomically. The same code drives the twin and
+a real rig: it only talks to the :class:`cflab.devices.Rig` protocols.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .config import config_to_dict
+from .dataset import DatasetWriter, load_dataset
+from .devices import ResumePoint, Rig
+
+__all__ = ["AcquisitionPlan", "AcquisitionResult", "acquire"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class AcquisitionPlan:
+    """Which stage moves to make.
+
+    Parameters
+    ----------
+    n_samples : int
+        Samples to take (the thesis: 2000).
+    microsteps_per_sample : int
+        Stage micro-steps per sample (the thesis: 3).
+    cycles : int
+        0: one monotonic loading from first contact to full deflection. ``c > 0``: ``c``
+        loading/unloading cycles (each half of a cycle is ``n_samples / (2c)`` samples), which
+        shows the friction hysteresis.
+    settle_s : float
+        Extra host-side wait after the acknowledge, before the frame.
+    """
+
+    n_samples: int = 2000
+    microsteps_per_sample: int = 3
+    cycles: int = 0
+    settle_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.n_samples, int) or self.n_samples < 1:
+            raise ValueError(f"plan.n_samples must be a positive integer, got {self.n_samples!r}")
+        if not isinstance(self.microsteps_per_sample, int) or self.microsteps_per_sample < 1:
+            raise ValueError("plan.microsteps_per_sample must be a positive integer, "
+                             f"got {self.microsteps_per_sample!r}")
+        if not isinstance(self.cycles, int) or self.cycles < 0:
+            raise ValueError(f"plan.cycles must be an integer >= 0, got {self.cycles!r}")
+        if self.cycles and self.n_samples < 2 * self.cycles:
+            raise ValueError(f"plan.n_samples={self.n_samples} is too small for "
+                             f"{self.cycles} loading/unloading cycles")
+        if not np.isfinite(self.settle_s) or self.settle_s < 0:
+            raise ValueError(f"plan.settle_s must be >= 0, got {self.settle_s!r}")
+
+    def step_deltas(self) -> np.ndarray:
+        """Signed micro-steps commanded before each sample, shape (n_samples,)."""
+        m = self.microsteps_per_sample
+        if self.cycles == 0:
+            return np.full(self.n_samples, m, dtype=np.int64)
+        i = np.arange(self.n_samples)
+        half = self.n_samples / (2 * self.cycles)
+        leg = np.floor(i / half).astype(np.int64)
+        return np.where(leg % 2 == 0, m, -m).astype(np.int64)
+
+
+@dataclass
+class AcquisitionResult:
+    """What :func:`acquire` did.
+
+    Attributes
+    ----------
+    path : Path
+        Data-set folder.
+    n_samples : int
+        Samples stored in total.
+    n_new : int
+        Samples taken by this call (fewer than ``n_samples`` after a resume).
+    wall_s : float
+        Wall-clock duration of this call.
+    seed : int
+    plan : AcquisitionPlan
+    """
+
+    path: Path
+    n_samples: int
+    n_new: int
+    wall_s: float
+    seed: int
+    plan: AcquisitionPlan
+
+    def to_pandas(self):
+        """The stored ``forces.csv`` as a DataFrame (checked by :func:`load_dataset`)."""
+        return load_dataset(self.path).table
+
+
+def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, seed: int = 0,
+            resume: bool = False, overwrite: bool = False, progress: bool = True) -> AcquisitionResult:
+    """Run the acquisition protocol on ``rig`` and store a data set in ``out``.
+
+    Parameters
+    ----------
+    rig : Rig
+        Twin or hardware.
+    out : path
+        Data-set folder (see :mod:`cflab.dataset` for the layout).
+    plan : AcquisitionPlan
+    seed : int
+        Recorded in ``meta.json`` (the twin was opened with it).
+    resume : bool
+        Continue an interrupted run in ``out`` (same configuration required).
+    overwrite : bool
+        Replace a data set of a different configuration in ``out``.
+    progress : bool
+        Show a ``tqdm`` progress bar (``False`` for scripts and logs).
+
+    Returns
+    -------
+    AcquisitionResult
+    """
+    from tqdm.auto import tqdm
+
+    plan = plan or AcquisitionPlan()
+    t0 = time.perf_counter()
+    truth_cols = list(rig.ground_truth().keys())
+    columns = ["fx_N", "fy_N", "fz_N", "stage_m", "stage_steps", "t_s", *truth_cols]
+    identity = {"backend": rig.backend, "seed": int(seed), "plan": asdict(plan),
+                "rig": config_to_dict(rig.config) if rig.config is not None else None}
+    meta = {"identity": identity, "planned_samples": plan.n_samples, "columns": columns,
+            "camera": config_to_dict(rig.config.camera) if rig.config is not None else None,
+            "seed": int(seed), "backend": rig.backend,
+            "force_frame": "force on the catheter tip, bending-plane axes (x along the clamped "
+                           "tangent, y toward the bending side), N"}
+    writer = DatasetWriter(out, meta, columns, overwrite=overwrite)
+    done = writer.open(resume)
+    deltas = plan.step_deltas()
+    if done > plan.n_samples:
+        raise ValueError(f"{out}: holds {done} samples, more than the planned {plan.n_samples}")
+    if done:
+        rows = writer.stored_rows()
+        expected = np.cumsum(deltas[:done])
+        stored = np.array([int(r["stage_steps"]) for r in rows], dtype=np.int64)
+        if not np.array_equal(stored, expected):
+            bad = np.flatnonzero(stored != expected)[:5].tolist()
+            raise ValueError(f"{out}/forces.csv: stage_steps at rows {bad} do not follow the plan")
+        point = ResumePoint(stage_steps=stored.tolist(), samples_done=done,
+                            t_s=float(rows[-1]["t_s"]), tare=writer.meta["tare"])
+        rig.resume(point)
+        log.info("resuming %s at sample %d of %d", out, done, plan.n_samples)
+    else:
+        writer.update_meta(tare=rig.sensor.tare())
+    try:
+        bar = tqdm(total=plan.n_samples, initial=done, desc="acquire", unit="sample",
+                   disable=not progress)
+        for i in range(done, plan.n_samples):
+            rig.stage.move_steps(int(deltas[i]))  # blocks until acknowledged
+            if plan.settle_s:
+                rig.clock.sleep(plan.settle_s)
+            frame = rig.camera.grab()
+            f = rig.sensor.read()
+            values = {"fx_N": f.fx_N, "fy_N": f.fy_N, "fz_N": f.fz_N,
+                      "stage_m": rig.stage.position_steps * rig.stage.step_m,
+                      "stage_steps": rig.stage.position_steps, "t_s": rig.clock.now_s(),
+                      **rig.ground_truth()}
+            writer.append(i, frame, values)
+            bar.update(1)
+        bar.close()
+    finally:
+        writer.close()
+    wall = time.perf_counter() - t0
+    log.info("acquired %d new samples into %s in %.1f s", plan.n_samples - done, out, wall)
+    return AcquisitionResult(Path(out), plan.n_samples, plan.n_samples - done, wall, int(seed), plan)

@@ -1,0 +1,644 @@
+"""Synthetic camera frames of the uni-planar catheter bench rig.
+
+Scene (bending-plane coordinates ``(X, Y)`` in metres, ``Y`` up in the image):
+
+* the deflectable section of a 7 Fr catheter (diameter 2.33 mm, darkest) is clamped at
+  ``(0, 0)`` with tangent ``+X`` and follows a given centreline polyline; it ends in a
+  semicircular cap centred on the last centreline point, and its distal 4 mm (plus the cap)
+  are a slightly lighter "platinum electrode" grey;
+* a straight sheath (outer diameter 3.0 mm, dark grey) runs along ``−X`` from the left image
+  border to ``(0, 0)``;
+* a light-grey plastic holder block clamps the sheath just left of the base (the sheath
+  lies on top of it, so it stays visible from the left border to the base);
+* a light metallic force-sensor block lies on the ``−n`` side of a face line through ``q``
+  with unit normal ``n`` (±20 mm along the face, 25 mm deep).
+
+Method (exact anti-aliasing through the distortion model): every camera pixel centre is
+ray-cast once into the bending plane (:func:`cflab.sim.camera.plane_coordinates`), which also
+gives each pixel's footprint on the plane (metres per pixel). Each shape is described by its
+signed distance ``d`` in the plane, and its coverage of a pixel is the box-filter ramp
+``clip(0.5 − d / footprint, 0, 1)`` — unbiased in width and position to a small fraction of a
+pixel, and straight plane edges come out curved where the lens distorts them. Static layers
+(backdrop, holder, sheath) are precomputed. Per frame only a band of pixels around the shaft
+(nearest-point queries on the centreline polyline) and the bounding box of the sensor block are
+evaluated. The frame is then multiplied by the vignetting/lighting gain and Gaussian sensor
+noise from the caller's generator is added.
+
+``cv2.fillPoly(..., LINE_AA)`` into an oversampled plane raster followed by ``cv2.remap`` is
+faster to write, but OpenCV's anti-aliased polygon fill is not area-exact: it widens a
+10-texel strip to 11.4–11.6 texels and ignores sub-texel vertex shifts along some
+orientations. That would make the 2.33 mm shaft ≈ 9 % too wide, so it is not used here.
+
+Layer order (back to front): backdrop, holder, sensor block, shaft (with electrode tip),
+sheath (the shaft emerges from it at the clamp point).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from cflab.sim.camera import CameraModel, PlanePose, plane_coordinates
+
+__all__ = ["SceneConfig", "RenderExtras", "RigRenderer", "DEFAULT_DISTANCE_M"]
+
+logger = logging.getLogger(__name__)
+
+#: Camera–plane distance such that a 65 mm straight shaft spans ≈ 275 px (0.065·645/0.152).
+DEFAULT_DISTANCE_M = 0.152
+
+_FAR_M = 1.0e3  # plane coordinate assigned to pixels whose ray misses the plane
+_RESAMPLE_PX = 1.5  # target spacing (camera px) of the resampled centreline used for queries
+
+
+def _check_finite_pair(name: str, value: object) -> tuple[float, float]:
+    try:
+        pair = tuple(float(v) for v in value)  # type: ignore[union-attr]
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a pair of finite numbers, got {value!r}") from exc
+    if len(pair) != 2 or not all(math.isfinite(v) for v in pair):
+        raise ValueError(f"{name} must be a pair of finite numbers, got {value!r}")
+    return pair  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Geometry, grey levels and imaging artefacts of the rig frame.
+
+    Parameters
+    ----------
+    camera : CameraModel
+        Camera intrinsics/distortion (default: thesis C920).
+    distance_m : float
+        Depth of the bending-plane origin along the optical axis, metres.
+    base_px : (float, float)
+        Distorted pixel where the clamp point ``(0, 0)`` appears, px.
+    plane_tilt_deg : (float, float)
+        Tilt of the bending plane about its X and Y axes, degrees (0 = parallel to the sensor).
+    shaft_diameter_m, sheath_diameter_m : float
+        Outer diameters of the deflectable shaft (7 Fr = 2.33 mm) and of the sheath, metres.
+    tip_electrode_length_m : float
+        Arc length of the distal electrode (excluding the cap), metres.
+    holder_length_m, holder_height_m, holder_gap_m : float
+        Holder block size along X and Y, and gap between its right face and the base, metres.
+    sensor_half_width_m, sensor_depth_m : float
+        Force-sensor block half-extent along the face and depth behind it, metres.
+    background_grey, shaft_grey, tip_grey, sheath_grey, holder_grey, sensor_grey : float
+        Mean grey levels (0–255) before vignetting and noise (the tip grey is the distal
+        electrode's).
+    background_gradient_levels : float
+        Peak-to-peak linear illumination gradient of the backdrop across the field of view,
+        grey levels.
+    background_gradient_angle_deg : float
+        Direction of that gradient in the image (0 = increasing towards +u), degrees.
+    background_texture_std : float
+        Standard deviation of the smooth backdrop texture, grey levels.
+    background_texture_length_m : float
+        Correlation length of the texture on the backdrop plane, metres.
+    noise_std : float
+        Per-frame Gaussian sensor noise, grey levels.
+    vignetting : float
+        Fractional brightness loss at the image corners (0 = none), quadratic in radius.
+    edge_width_px : float
+        Width of the anti-aliasing ramp across an edge in pixels (1 = box-filtered pixel).
+    """
+
+    camera: CameraModel = field(default_factory=CameraModel.thesis_c920)
+    distance_m: float = DEFAULT_DISTANCE_M
+    base_px: tuple[float, float] = (40.0, 330.0)
+    plane_tilt_deg: tuple[float, float] = (0.0, 0.0)
+    shaft_diameter_m: float = 2.33e-3
+    sheath_diameter_m: float = 3.0e-3
+    tip_electrode_length_m: float = 4.0e-3
+    holder_length_m: float = 10.0e-3
+    holder_height_m: float = 14.0e-3
+    holder_gap_m: float = 2.0e-3
+    sensor_half_width_m: float = 20.0e-3
+    sensor_depth_m: float = 25.0e-3
+    background_grey: float = 190.0
+    shaft_grey: float = 35.0
+    tip_grey: float = 55.0
+    sheath_grey: float = 60.0
+    holder_grey: float = 150.0
+    sensor_grey: float = 170.0
+    background_gradient_levels: float = 20.0
+    background_gradient_angle_deg: float = 30.0
+    background_texture_std: float = 4.0
+    background_texture_length_m: float = 0.01
+    noise_std: float = 2.0
+    vignetting: float = 0.12
+    edge_width_px: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.camera, CameraModel):
+            raise ValueError(f"camera must be a CameraModel, got {type(self.camera).__name__}")
+        object.__setattr__(self, "base_px", _check_finite_pair("base_px", self.base_px))
+        object.__setattr__(self, "plane_tilt_deg", _check_finite_pair("plane_tilt_deg", self.plane_tilt_deg))
+        tx, ty = self.plane_tilt_deg
+        if abs(tx) >= 80 or abs(ty) >= 80:
+            raise ValueError(f"plane_tilt_deg components must be within ±80 deg, got {self.plane_tilt_deg}")
+        positive = (
+            "distance_m", "shaft_diameter_m", "sheath_diameter_m", "holder_length_m", "holder_height_m",
+            "sensor_half_width_m", "sensor_depth_m", "background_texture_length_m",
+        )
+        non_negative = ("tip_electrode_length_m", "holder_gap_m", "background_gradient_levels",
+                        "background_texture_std", "noise_std")
+        greys = ("background_grey", "shaft_grey", "tip_grey", "sheath_grey", "holder_grey", "sensor_grey")
+        for f in fields(self):
+            if f.name in ("camera", "base_px", "plane_tilt_deg"):
+                continue
+            val = getattr(self, f.name)
+            if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)) \
+                    or not math.isfinite(val):
+                raise ValueError(f"{f.name} must be a finite number, got {val!r}")
+            object.__setattr__(self, f.name, float(val))
+            val = float(val)
+            if f.name in positive and val <= 0:
+                raise ValueError(f"{f.name} must be > 0, got {val!r}")
+            if f.name in non_negative and val < 0:
+                raise ValueError(f"{f.name} must be >= 0, got {val!r}")
+            if f.name in greys and not 0 <= val <= 255:
+                raise ValueError(f"{f.name} must be in [0, 255], got {val!r}")
+        if not 0 <= self.vignetting < 1:
+            raise ValueError(f"vignetting must be in [0, 1), got {self.vignetting!r}")
+        if not 0.5 <= self.edge_width_px <= 4:
+            raise ValueError(f"edge_width_px must be in [0.5, 4], got {self.edge_width_px!r}")
+        if self.sheath_diameter_m < self.shaft_diameter_m:
+            raise ValueError("sheath_diameter_m must be >= shaft_diameter_m")
+        if self.holder_height_m <= self.sheath_diameter_m:
+            raise ValueError("holder_height_m must exceed sheath_diameter_m")
+
+
+@dataclass(frozen=True)
+class RenderExtras:
+    """Optional per-frame perturbations.
+
+    Parameters
+    ----------
+    lighting_gradient : (float, float)
+        Relative gain change across the full image width and height: the frame is multiplied
+        by ``1 + gx·(u − W/2)/W + gy·(v − H/2)/H`` (dimensionless).
+    blobs : sequence of ((float, float), float, float)
+        Distractor discs ``(centre_px, radius_px, grey)``, drawn anti-aliased in the image in
+        front of everything else, before gain and noise.
+    """
+
+    lighting_gradient: tuple[float, float] = (0.0, 0.0)
+    blobs: tuple = ()
+
+    def __post_init__(self) -> None:
+        gx, gy = _check_finite_pair("lighting_gradient", self.lighting_gradient)
+        if abs(gx) >= 2 or abs(gy) >= 2:
+            raise ValueError(f"lighting_gradient components must be within ±2, got {self.lighting_gradient}")
+        object.__setattr__(self, "lighting_gradient", (gx, gy))
+        blobs = []
+        for i, blob in enumerate(self.blobs):
+            try:
+                centre, radius, grey = blob
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"blobs[{i}] must be (centre_px, radius_px, grey), got {blob!r}") from exc
+            centre = _check_finite_pair(f"blobs[{i}] centre_px", centre)
+            radius, grey = float(radius), float(grey)
+            if not (math.isfinite(radius) and radius > 0):
+                raise ValueError(f"blobs[{i}] radius_px must be > 0, got {radius!r}")
+            if not 0 <= grey <= 255:
+                raise ValueError(f"blobs[{i}] grey must be in [0, 255], got {grey!r}")
+            blobs.append((centre, radius, grey))
+        object.__setattr__(self, "blobs", tuple(blobs))
+
+
+def _ramp(signed_distance_m: np.ndarray, inv_width_per_m: np.ndarray) -> np.ndarray:
+    """Box-filter coverage of a pixel by a shape from the signed distance of its centre."""
+    half = np.asarray(0.5, dtype=inv_width_per_m.dtype)
+    out = half - signed_distance_m * inv_width_per_m
+    return np.clip(out, 0, 1, out=out)
+
+
+def _clean_polyline(pts: np.ndarray) -> np.ndarray:
+    """Drop consecutive duplicate vertices (zero-length segments)."""
+    keep = np.ones(len(pts), dtype=bool)
+    keep[1:] = np.hypot(*np.diff(pts, axis=0).T) > 1e-12
+    return pts[keep]
+
+
+def _resample_polyline(pts: np.ndarray, spacing_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Subdivide every segment to at most ``spacing_m``; keeps all vertices (same polyline).
+
+    Returns the dense vertices ``(m, 2)`` and their arc lengths ``(m,)`` in metres.
+    """
+    seg = np.diff(pts, axis=0)
+    seg_len = np.hypot(seg[:, 0], seg[:, 1])
+    k = np.maximum(1, np.ceil(seg_len / spacing_m)).astype(np.int64)
+    idx = np.repeat(np.arange(len(seg)), k)
+    start = np.repeat(np.cumsum(k) - k, k)
+    frac = (np.arange(int(k.sum())) - start) / np.repeat(k, k)
+    dense = np.vstack([pts[idx] + frac[:, None] * seg[idx], pts[-1:]])
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(dense, axis=0).T))])
+    return dense, s
+
+
+def _polyline_distance(
+    q: np.ndarray, dense: np.ndarray, s: np.ndarray, k_hint: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact distance from points ``q`` to a dense polyline, and arc length of the foot point.
+
+    ``k_hint`` is an (approximately) nearest vertex index per point; if None it is found with a
+    KD-tree. The exact foot point is then searched on the segments around the hint.
+    """
+    n_seg = len(dense) - 1
+    if k_hint is None:
+        _, k_hint = cKDTree(dense).query(q)
+    # Walk the hint downhill to the locally nearest vertex (hints from pixel-rounded seeds can be
+    # a few vertices off where vertices are denser than pixels).
+    k = np.asarray(k_hint, dtype=np.int64).copy()
+    active = np.arange(len(q))
+    for _ in range(len(dense)):
+        ka = k[active]
+        qa = q[active]
+        cand = np.clip(ka[:, None] + np.arange(-1, 2)[None, :], 0, n_seg)
+        dv = dense[cand] - qa[:, None, :]
+        step = np.argmin(np.einsum("nij,nij->ni", dv, dv), axis=1) - 1
+        new_k = np.clip(ka + step, 0, n_seg)
+        moved = new_k != ka
+        k[active] = new_k
+        active = active[moved]
+        if active.size == 0:
+            break
+    offsets = np.arange(-2, 2)
+    j = np.clip(k[:, None] + offsets[None, :], 0, n_seg - 1)  # (N, 4) candidate segments
+    seg = np.diff(dense, axis=0)
+    l2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-30)[j]
+    ax, ay = dense[j, 0], dense[j, 1]
+    bx, by = seg[j, 0], seg[j, 1]
+    px = q[:, :1] - ax
+    py = q[:, 1:] - ay
+    t = np.clip((px * bx + py * by) / l2, 0.0, 1.0)
+    dx = px - t * bx
+    dy = py - t * by
+    d2 = dx * dx + dy * dy
+    best = np.argmin(d2, axis=1)
+    rows = np.arange(len(q))
+    best_d2 = d2[rows, best]
+    jb = j[rows, best]
+    best_s = s[jb] + t[rows, best] * np.sqrt(l2[rows, best])
+    return np.sqrt(best_d2), best_s
+
+
+def _dt_labels_row_major() -> bool:
+    """Check that ``cv2.distanceTransformWithLabels`` numbers zero pixels in row-major order.
+
+    The fast shaft path relies on it; otherwise a KD-tree is used (same result, slower).
+    """
+    src = np.full((9, 11), 255, dtype=np.uint8)
+    zeros = [(1, 8), (4, 2), (7, 9)]  # (row, col), row-major order
+    for r, c in zeros:
+        src[r, c] = 0
+    _, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    ok = [int(labels[r, c]) for r, c in zeros] == [1, 2, 3] and int(labels[0, 10]) == 1 \
+        and int(labels[8, 0]) == 2
+    if not ok:
+        logger.info("distanceTransformWithLabels label order differs; using the KD-tree path")
+    return ok
+
+
+class RigRenderer:
+    """Renders grey frames of the uni-planar rig as seen by the bench camera.
+
+    Parameters
+    ----------
+    config : SceneConfig, optional
+        Scene description (default: ``SceneConfig()``).
+    seed : int, optional
+        Seed of the static backdrop texture (generated once).
+
+    Notes
+    -----
+    Construction precomputes the per-pixel plane coordinates (ray-cast through the distortion
+    model), the per-pixel footprint on the plane, the static layers (backdrop with gradient and
+    texture, holder, sheath) and the vignetting gain. :meth:`render` evaluates only the moving
+    parts (sensor block in its bounding box, shaft in a band around its centreline) and adds
+    noise. A frame depends only on its inputs, the construction seed and the state of ``rng``.
+    """
+
+    def __init__(self, config: SceneConfig | None = None, seed: int = 0) -> None:
+        self.config = config if config is not None else SceneConfig()
+        cfg = self.config
+        cam = cfg.camera
+        self.camera: CameraModel = cam
+        h, w = cam.height_px, cam.width_px
+        # Plane origin projects (with distortion) onto base_px.
+        ideal_xy = cam.pixels_to_normalized(np.asarray(cfg.base_px))[0]
+        ideal_px = (cam.fx_px * ideal_xy[0] + cam.cx_px, cam.fy_px * ideal_xy[1] + cam.cy_px)
+        self.pose: PlanePose = PlanePose.facing_camera(cfg.distance_m, ideal_px, cam, cfg.plane_tilt_deg)
+        coords = plane_coordinates(cam, self.pose)
+        valid = np.isfinite(coords[..., 0])
+        if not valid.any():
+            raise ValueError("plane_tilt_deg/distance_m: the bending plane is not visible to the camera")
+
+        # Per-pixel footprint on the plane: sqrt|det d(X,Y)/d(u,v)| (metres per pixel).
+        x_m, y_m = coords[..., 0], coords[..., 1]
+        dxdv, dxdu = np.gradient(x_m)
+        dydv, dydu = np.gradient(y_m)
+        footprint = np.sqrt(np.abs(dxdu * dydv - dxdv * dydu))
+        median_fp = float(np.nanmedian(footprint))
+        footprint = np.where(np.isfinite(footprint), footprint, median_fp)
+        self.pixel_footprint_m: float = median_fp
+        self._x = np.where(valid, x_m, _FAR_M)
+        self._y = np.where(valid, y_m, _FAR_M)
+        self._inv_w = 1.0 / (footprint * cfg.edge_width_px)
+        # float32 copies for large-ROI layers (1e-8 m resolution is ample there).
+        self._x32 = self._x.astype(np.float32)
+        self._y32 = self._y.astype(np.float32)
+        self._inv_w32 = self._inv_w.astype(np.float32)
+        self._noise = np.empty((h, w), dtype=np.float32)
+        fp_min = float(footprint[valid].min())
+        radius_px_max = cfg.shaft_diameter_m / 2 / fp_min
+        # Half-width of the evaluated band: radius + AA ramp + sample spacing/rounding slack.
+        self._band_half_px = radius_px_max + 0.5 * cfg.edge_width_px + 0.5 * _RESAMPLE_PX + 1.5
+        self._idx = np.zeros((h, w), dtype=np.int64)
+        self._use_dt_labels = _dt_labels_row_major()
+        xv, yv = x_m[valid], y_m[valid]
+        margin = 20 * median_fp
+        self._footprint_rect = (xv.min() - margin, xv.max() + margin, yv.min() - margin, yv.max() + margin)
+        self._mask = np.zeros((h, w), dtype=np.uint8)
+
+        # Camera-space gain (vignetting) and helper grids.
+        u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        r2 = ((u - cam.cx_px) / (w / 2)) ** 2 + ((v - cam.cy_px) / (h / 2)) ** 2
+        r2 /= r2.max()
+        self._vignette = (1.0 - cfg.vignetting * r2).astype(np.float32)
+        self._u_rel = (u - w / 2) / w
+        self._v_rel = (v - h / 2) / h
+
+        self._static = self._make_static(seed, u, v)
+        # Sheath: static coverage, composited last (in front of the shaft's proximal end).
+        rs = cfg.sheath_diameter_m / 2
+        alpha = _ramp(np.maximum(self._x, np.abs(self._y) - rs), self._inv_w)
+        rows = np.nonzero(alpha.any(axis=1))[0]
+        cols = np.nonzero(alpha.any(axis=0))[0]
+        if rows.size:
+            self._sheath_roi = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+            self._sheath_alpha = alpha[self._sheath_roi].astype(np.float32)
+        else:
+            self._sheath_roi = None
+            self._sheath_alpha = None
+        logger.debug(
+            "RigRenderer: footprint %.1f um/px (min %.1f), shaft band half-width %.1f px, dt labels %s",
+            median_fp * 1e6, fp_min * 1e6, self._band_half_px, self._use_dt_labels,
+        )
+
+    # ------------------------------------------------------------------ static layers
+    def _make_static(self, seed: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        h, w = u.shape
+        rng = np.random.default_rng(seed)
+        ang = math.radians(cfg.background_gradient_angle_deg)
+        proj = u * math.cos(ang) + v * math.sin(ang)
+        proj = (proj - proj.min()) / max(float(proj.max() - proj.min()), 1e-12) - 0.5
+        bg = cfg.background_grey + cfg.background_gradient_levels * proj
+        if cfg.background_texture_std > 0:
+            cell = max(cfg.background_texture_length_m / self.pixel_footprint_m, 2.0)
+            gr = int(math.ceil(h / cell)) + 3
+            gc = int(math.ceil(w / cell)) + 3
+            coarse = rng.standard_normal((gr, gc)).astype(np.float32)
+            tex = cv2.resize(coarse, (int(gc * cell), int(gr * cell)), interpolation=cv2.INTER_CUBIC)[:h, :w]
+            tex = cv2.GaussianBlur(tex, (0, 0), sigmaX=cell / 4)
+            tex = (tex - tex.mean()) / (tex.std() + 1e-12)
+            bg = bg + cfg.background_texture_std * tex
+        img = bg.astype(np.float32)
+        # Holder block just left of the base (the sheath, composited later, lies on top of it).
+        hx1 = -cfg.holder_gap_m
+        hcx = hx1 - cfg.holder_length_m / 2
+        d = np.maximum(np.abs(self._x - hcx) - cfg.holder_length_m / 2, np.abs(self._y) - cfg.holder_height_m / 2)
+        a = _ramp(d, self._inv_w).astype(np.float32)
+        img += (np.float32(cfg.holder_grey) - img) * a
+        return img
+
+    # ------------------------------------------------------------------ helpers
+    def _bbox_px(self, x0: float, x1: float, y0: float, y1: float, pad_px: int = 3):
+        """Pixel bounding box (row slice, col slice) of a plane rectangle, or None if unseen."""
+        fx0, fx1, fy0, fy1 = self._footprint_rect
+        x0, x1, y0, y1 = max(x0, fx0), min(x1, fx1), max(y0, fy0), min(y1, fy1)
+        if x0 >= x1 or y0 >= y1:
+            return None
+        t = np.linspace(0.0, 1.0, 33)
+        xs = np.concatenate([x0 + (x1 - x0) * t, np.full_like(t, x1), x1 - (x1 - x0) * t, np.full_like(t, x0)])
+        ys = np.concatenate([np.full_like(t, y0), y0 + (y1 - y0) * t, np.full_like(t, y1), y1 - (y1 - y0) * t])
+        uv = self.project_plane_px(np.stack([xs, ys], axis=-1))
+        if not np.isfinite(uv).any():
+            return None
+        h, w = self._x.shape
+        u0 = max(int(np.floor(np.nanmin(uv[:, 0]))) - pad_px, 0)
+        u1 = min(int(np.ceil(np.nanmax(uv[:, 0]))) + pad_px + 1, w)
+        v0 = max(int(np.floor(np.nanmin(uv[:, 1]))) - pad_px, 0)
+        v1 = min(int(np.ceil(np.nanmax(uv[:, 1]))) + pad_px + 1, h)
+        if u0 >= u1 or v0 >= v1:
+            return None
+        return slice(v0, v1), slice(u0, u1)
+
+    def _draw_sensor(self, img: np.ndarray, face_point_m, face_normal) -> None:
+        cfg = self.config
+        q = np.asarray(face_point_m, dtype=np.float64).reshape(-1)
+        n = np.asarray(face_normal, dtype=np.float64).reshape(-1)
+        if q.shape != (2,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"face_point_m must be 2 finite numbers, got {face_point_m!r}")
+        norm = float(np.hypot(*n)) if n.shape == (2,) and np.all(np.isfinite(n)) else 0.0
+        if norm < 1e-12:
+            raise ValueError(f"face_normal must be a finite non-zero 2-vector, got {face_normal!r}")
+        n = n / norm
+        t = np.array([-n[1], n[0]])
+        a = cfg.sensor_half_width_m * t
+        dep = cfg.sensor_depth_m * n
+        corners = np.array([q + a, q - a, q - a - dep, q + a - dep])
+        pad = 2 * self.pixel_footprint_m
+        roi = self._bbox_px(corners[:, 0].min() - pad, corners[:, 0].max() + pad,
+                            corners[:, 1].min() - pad, corners[:, 1].max() + pad)
+        if roi is None:
+            return
+        f32 = np.float32
+        dx = self._x32[roi] - f32(q[0])
+        dy = self._y32[roi] - f32(q[1])
+        along = dx * f32(t[0]) + dy * f32(t[1])
+        normal = dx * f32(n[0]) + dy * f32(n[1])
+        # Block = {normal in [-depth, 0], |along| <= half width}.
+        d = np.maximum(np.maximum(normal, -normal - f32(cfg.sensor_depth_m)),
+                       np.abs(along) - f32(cfg.sensor_half_width_m))
+        cov = _ramp(d, self._inv_w32[roi])
+        sub = img[roi]
+        sub += (np.float32(cfg.sensor_grey) - sub) * cov
+
+    def _draw_shaft(self, img: np.ndarray, centreline_m: np.ndarray) -> None:
+        cfg = self.config
+        r = cfg.shaft_diameter_m / 2
+        pts = _clean_polyline(centreline_m)
+        if len(pts) < 2:
+            raise ValueError("centreline_m must contain at least two distinct points")
+        dense, s = _resample_polyline(pts, _RESAMPLE_PX * self.pixel_footprint_m)
+        total = float(s[-1])
+        # Pixel band around the projected centreline (only the part near the field of view).
+        fx0, fx1, fy0, fy1 = self._footprint_rect
+        near = (dense[:, 0] > fx0) & (dense[:, 0] < fx1) & (dense[:, 1] > fy0) & (dense[:, 1] < fy1)
+        if not near.any():
+            return
+        uv = self.project_plane_px(dense)
+        ok = near & np.isfinite(uv).all(axis=1)
+        if not ok.any():
+            return
+        h, w = self._x.shape
+        half = self._band_half_px
+        uvo = uv[ok]
+        u0 = max(int(np.floor(uvo[:, 0].min() - half)), 0)
+        u1 = min(int(np.ceil(uvo[:, 0].max() + half)) + 1, w)
+        v0 = max(int(np.floor(uvo[:, 1].min() - half)), 0)
+        v1 = min(int(np.ceil(uvo[:, 1].max() + half)) + 1, h)
+        if u0 >= u1 or v0 >= v1:
+            return
+        iu = np.rint(uvo[:, 0]).astype(np.int64) - u0
+        iv = np.rint(uvo[:, 1]).astype(np.int64) - v0
+        inside = (iu >= 0) & (iu < u1 - u0) & (iv >= 0) & (iv < v1 - v0)
+        if self._use_dt_labels and inside.any():
+            # Nearest projected sample of every ROI pixel by a labelled distance transform.
+            src = self._mask[: v1 - v0, : u1 - u0]
+            src.fill(255)
+            src[iv[inside], iu[inside]] = 0
+            idx_img = self._idx[: v1 - v0, : u1 - u0]
+            idx_img[iv[inside], iu[inside]] = np.nonzero(ok)[0][inside]
+            dist_px, labels = cv2.distanceTransformWithLabels(
+                src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+            )
+            zv, zu = np.nonzero(src == 0)  # label L ↔ L-th zero pixel in row-major order
+            zero_idx = idx_img[zv, zu]
+            vv, uu = np.nonzero(dist_px <= half)
+            k_hint = zero_idx[labels[vv, uu] - 1]
+            vv += v0
+            uu += u0
+        else:
+            k_hint = None
+            src = self._mask[: v1 - v0, : u1 - u0]
+            src.fill(0)
+            runs = np.split(np.arange(len(dense)), np.nonzero(np.diff(ok.astype(np.int8)))[0] + 1)
+            polys = [np.round((uv[idx] - [u0, v0]) * 16).astype(np.int32).reshape(-1, 1, 2)
+                     for idx in runs if ok[idx[0]]]
+            cv2.polylines(src, polys, False, 255, thickness=2 * int(math.ceil(half)) + 1,
+                          lineType=cv2.LINE_8, shift=4)
+            vv, uu = np.nonzero(src)
+            vv += v0
+            uu += u0
+        if vv.size == 0:
+            return
+        q = np.stack([self._x[vv, uu], self._y[vv, uu]], axis=-1)
+        dist, s_near = _polyline_distance(q, dense, s, k_hint)
+        inv_w = self._inv_w[vv, uu]
+        cov = _ramp(dist - r, inv_w)
+        if cfg.tip_electrode_length_m > 0:
+            tip = np.clip(0.5 + (s_near - (total - cfg.tip_electrode_length_m)) * inv_w, 0.0, 1.0)
+            grey = cfg.shaft_grey + (cfg.tip_grey - cfg.shaft_grey) * tip
+        else:
+            grey = cfg.shaft_grey
+        cur = img[vv, uu]
+        img[vv, uu] = cur + (grey - cur) * cov
+
+    # ------------------------------------------------------------------ public API
+    def project_plane_px(self, xy_m: np.ndarray) -> np.ndarray:
+        """Distorted pixel coordinates of bending-plane points.
+
+        Parameters
+        ----------
+        xy_m : (n, 2) array_like
+            Plane coordinates, metres.
+
+        Returns
+        -------
+        (n, 2) ndarray
+            Pixel coordinates ``(x right, y down)`` in px.
+        """
+        return self.camera.project(self.pose.to_camera(xy_m))
+
+    def project_centreline_px(self, centreline_m: np.ndarray) -> np.ndarray:
+        """Ground-truth distorted pixel coordinates of the catheter centreline.
+
+        Parameters
+        ----------
+        centreline_m : (n, 2) array_like
+            Centreline in bending-plane coordinates, metres.
+
+        Returns
+        -------
+        (n, 2) ndarray
+            Pixel coordinates ``(x right, y down)`` in px.
+        """
+        return self.project_plane_px(centreline_m)
+
+    def render(
+        self,
+        centreline_m: np.ndarray,
+        face_point_m: np.ndarray,
+        face_normal: np.ndarray,
+        rng: np.random.Generator,
+        extras: RenderExtras | Mapping | None = None,
+    ) -> np.ndarray:
+        """Render one grey camera frame.
+
+        Parameters
+        ----------
+        centreline_m : (n, 2) array_like
+            Shaft centreline in bending-plane coordinates from the clamp ``(0, 0)`` to the tip,
+            metres (n ≥ 2). The semicircular tip cap is centred on the last point, so the
+            physical tip extends one radius (1.165 mm) beyond it.
+        face_point_m : (2,) array_like
+            A point on the sensor face line, also the centre of the block along the face, metres.
+        face_normal : (2,) array_like
+            Normal of the face line (normalised internally); the block lies on its ``−n`` side.
+        rng : numpy.random.Generator
+            Used only for the per-frame sensor noise (not consumed when ``noise_std == 0``).
+        extras : RenderExtras or mapping, optional
+            Lighting gradient and distractor blobs (see :class:`RenderExtras`).
+
+        Returns
+        -------
+        (H, W) ndarray of uint8
+            The frame.
+        """
+        cfg = self.config
+        cl = np.asarray(centreline_m, dtype=np.float64)
+        if cl.ndim != 2 or cl.shape[1] != 2 or cl.shape[0] < 2 or not np.all(np.isfinite(cl)):
+            raise ValueError(f"centreline_m must be a finite (n>=2, 2) array, got shape {cl.shape}")
+        if extras is not None and not isinstance(extras, RenderExtras):
+            extras = RenderExtras(**dict(extras))
+
+        img = self._static.copy()
+        self._draw_sensor(img, face_point_m, face_normal)
+        self._draw_shaft(img, cl)
+        if self._sheath_roi is not None:
+            sub = img[self._sheath_roi]
+            sub += (np.float32(cfg.sheath_grey) - sub) * self._sheath_alpha
+        gain = self._vignette
+        if extras is not None:
+            h, w = img.shape
+            for (cu, cv_), radius, grey in extras.blobs:
+                u0, u1 = max(int(cu - radius) - 2, 0), min(int(cu + radius) + 3, w)
+                v0, v1 = max(int(cv_ - radius) - 2, 0), min(int(cv_ + radius) + 3, h)
+                if u0 >= u1 or v0 >= v1:
+                    continue
+                uu, vv = np.meshgrid(np.arange(u0, u1), np.arange(v0, v1))
+                dist = np.hypot(uu - cu, vv - cv_) - radius
+                cov = np.clip(0.5 - dist / cfg.edge_width_px, 0.0, 1.0).astype(np.float32)
+                sub = img[v0:v1, u0:u1]
+                sub += (np.float32(grey) - sub) * cov
+            gx, gy = extras.lighting_gradient
+            if gx or gy:
+                gain = gain * (1.0 + gx * self._u_rel + gy * self._v_rel)
+        img *= gain
+        if cfg.noise_std > 0:
+            noise = rng.standard_normal(dtype=np.float32, out=self._noise)
+            noise *= np.float32(cfg.noise_std)
+            img += noise
+        img += np.float32(0.5)
+        np.clip(img, 0.0, 255.0, out=img)
+        return img.astype(np.uint8)
