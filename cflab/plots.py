@@ -39,3 +39,77 @@ def save_figure(fig, name: str, figures_dir: str | Path = "figures", *, twin: bo
     fig.savefig(path, dpi=dpi, bbox_inches="tight")
     log.info("saved %s", path)
     return path
+
+
+# --------------------------------------------------------------------------------------------
+# chapter 2: the data set
+
+
+def plot_sample_frames(dataset, n_frames: int = 6, *, axes=None):
+    """Fig 2.6: frames from straight to fully deflected, titled with their forces.
+
+    Parameters
+    ----------
+    dataset : cflab.dataset.Dataset
+    n_frames : int
+        Frames evenly spaced over the data set.
+    axes : sequence of matplotlib Axes, optional
+    """
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    idx = np.linspace(0, len(dataset) - 1, n_frames).round().astype(int)
+    if axes is None:
+        cols = min(3, n_frames)
+        fig, axes = plt.subplots(int(np.ceil(n_frames / cols)), cols,
+                                 figsize=(4.2 * cols, 3.3 * np.ceil(n_frames / cols)))
+    axes = np.ravel(axes)
+    t = dataset.table
+    for ax, i in zip(axes, idx):
+        ax.imshow(dataset.read_image(int(i)), cmap="gray", vmin=0, vmax=255)
+        ax.set_title(f"sample {t['index'].iloc[i]}: fx={t['fx_N'].iloc[i]:+.3f} N, "
+                     f"fy={t['fy_N'].iloc[i]:+.3f} N", fontsize=8)
+        ax.set_axis_off()
+    for ax in axes[len(idx):]:
+        ax.set_axis_off()
+    return axes[0].figure
+
+
+def plot_forces(dataset, ax=None):
+    """Fig 2.7: measured Fx, Fy over the samples (and the twin's truth when present)."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(8, 3.5))
+    t = dataset.table
+    ax.plot(t["index"], t["fx_N"], lw=0.8, label="Fx measured")
+    ax.plot(t["index"], t["fy_N"], lw=0.8, label="Fy measured")
+    if dataset.true_forces_N is not None:
+        ax.plot(t["index"], t["fx_true_N"], "k--", lw=0.6, label="Fx true (twin)")
+        ax.plot(t["index"], t["fy_true_N"], "k:", lw=0.6, label="Fy true (twin)")
+    ax.set_xlabel("sample")
+    ax.set_ylabel("force on the tip (N)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    return ax.figure
+
+
+def plot_hysteresis(dataset, ax=None):
+    """Force magnitude against stage position, loading and unloading drawn separately."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 4))
+    t = dataset.table
+    pos_mm = t["stage_m"].to_numpy() * 1e3
+    f = np.hypot(t["fx_N"], t["fy_N"]).to_numpy()
+    step = np.diff(t["stage_steps"].to_numpy(), prepend=0)
+    for sel, label, style in ((step > 0, "loading", "-"), (step < 0, "unloading", "--")):
+        seg = np.where(sel, f, np.nan)
+        ax.plot(pos_mm, seg, style, lw=1.0, label=label)
+    ax.set_xlabel("stage position (mm)")
+    ax.set_ylabel("|F| on the tip (N)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return ax.figure
