@@ -79,6 +79,14 @@ class CameraConfig:
         Twin only: ideal (undistorted) pixel where the clamped base of the shaft appears.
     noise_std : float
         Twin only: standard deviation of the sensor's read noise in grey levels.
+
+    Notes
+    -----
+    The twin's default placement (0.168 m, clamp at x = 8 px, the holder's right end just
+    inside the left border) makes the straight shaft span about 250 px and the catheter run
+    from the left border to x ≈ 262 px. That is the span the thesis's chapter-3 feature
+    dimensions imply (skip 5/15/24 → 53/18/11 points → 106/36/22 features; see
+    ``cflab.vision.features``), so full-length twin frames give the thesis's dimensions.
     """
 
     fx_px: float = 645.0
@@ -88,8 +96,8 @@ class CameraConfig:
     dist: tuple[float, float, float, float, float] = (0.0372, -0.00811, -0.00427, 0.000751, -0.272)
     width_px: int = 640
     height_px: int = 480
-    distance_m: float = 0.152
-    base_px: tuple[float, float] = (40.0, 330.0)
+    distance_m: float = 0.168
+    base_px: tuple[float, float] = (8.0, 330.0)
     noise_std: float = 2.0
 
     def __post_init__(self) -> None:

@@ -1,0 +1,48 @@
+"""Per-frame feature extraction on 640x480 twin frames: Algorithm 1 (reference and fast) and the
+robust centreline, measured side by side in one run (ratios in the remarks)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from benchmarks.common import Result, measure
+
+
+def _frames(n: int = 8) -> list[np.ndarray]:
+    from cflab.config import RigConfig
+    from cflab.sim.twin import UniplanarTwin
+
+    twin = UniplanarTwin(RigConfig(), seed=0)
+    rng = np.random.default_rng(0)
+    out = []
+    for _ in range(n):  # straight to fully deflected
+        out.append(twin.render(rng))
+        twin.stage.move_steps(6000 // (n - 1))
+    return out
+
+
+def run() -> list[Result]:
+    from cflab.vision import algorithm1_points, algorithm1_points_fast, centreline_points
+
+    frames = _frames()
+    k = [0]
+
+    def cycle(fn, **kw):
+        def call():
+            k[0] = (k[0] + 1) % len(frames)
+            return fn(frames[k[0]], **kw)
+        return call
+
+    res = []
+    for skip in (15, 5):
+        ref = measure(f"features: algorithm1 reference skip {skip}",
+                      cycle(algorithm1_points, skip_px=skip, threshold=100), n=200)
+        fast = measure(f"features: algorithm1 fast skip {skip}",
+                       cycle(algorithm1_points_fast, skip_px=skip, threshold=100), n=2000)
+        fast.remark = f"{ref.median_s / fast.median_s:.1f}x the reference"
+        res += [ref, fast]
+    rob = measure("features: robust centreline", cycle(centreline_points), n=300)
+    rob.remark = (f"{rob.median_s / res[1].median_s:.0f}x fast algorithm1 (skip 15), "
+                  f"{rob.median_s / res[0].median_s:.1f}x the reference")
+    res.append(rob)
+    return res

@@ -1,0 +1,616 @@
+"""Digital-twin views of calibration targets: chessboards, ChArUco boards and ArUco markers.
+
+Every view is rendered by ray-casting: each camera pixel centre is cast through the lens
+distortion model onto the target plane (:func:`cflab.sim.camera.plane_coordinates`), and the
+planar pattern is evaluated at the plane coordinates it hits. Nothing is pasted as a warped
+texture, so straight board edges come out curved exactly as the lens bends them, and a
+calibration recovers the camera's distortion.
+
+Anti-aliasing: each pixel is split into ``supersample × supersample`` sub-pixels. Their plane
+coordinates come from the pixel-centre hit and the local Jacobian ``d(X, Y)/d(u, v)`` (central
+differences of the ray-cast grid; the second-order term over a third of a pixel is below
+1e-4 px for the C920). Each sub-pixel is then box-filtered analytically: a pattern is a
+piecewise-constant grid of cells (chessboard squares, marker bits, the white margin), and
+the fraction of a sub-pixel's footprint falling in each neighbouring cell is the 1-D ramp
+``clip(0.5 + d / w, 0, 1)`` along each plane axis (``d`` the distance to the nearest cell
+boundary, ``w`` the footprint extent along that axis). The image is then scaled by a
+vignetting gain and Gaussian noise from the caller's generator is added.
+
+Pattern coordinates follow OpenCV: the chessboard's inner corner ``(i, j)`` sits at plane
+point ``(i·s, j·s)`` (``s`` the square size), i.e. the object points of
+:func:`cv2.calibrateCamera`; boards are posed with plane ``Y`` pointing down in the image when
+untilted. Marker scenes use the bending-plane convention of :class:`PlanePose.facing_camera`
+(``Y`` up) and flip the marker bitmaps accordingly, so markers are never mirrored.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from cflab.sim.camera import CameraModel, PlanePose, plane_coordinates
+
+__all__ = [
+    "PlanarPattern",
+    "ChessboardSpec",
+    "CharucoSpec",
+    "MarkerScene",
+    "render_pattern",
+    "render_chessboard_views",
+    "random_board_poses",
+    "render_marker_scene",
+    "aruco_dictionary",
+]
+
+logger = logging.getLogger(__name__)
+
+
+def aruco_dictionary(dictionary: str | int | cv2.aruco.Dictionary = "DICT_4X4_50") -> cv2.aruco.Dictionary:
+    """Return an OpenCV predefined ArUco dictionary.
+
+    Parameters
+    ----------
+    dictionary : str, int or cv2.aruco.Dictionary
+        A name such as ``"DICT_4X4_50"`` / ``"DICT_6X6_250"``, the matching ``cv2.aruco``
+        constant, or a dictionary object (returned unchanged).
+    """
+    if isinstance(dictionary, cv2.aruco.Dictionary):
+        return dictionary
+    if isinstance(dictionary, str):
+        const = getattr(cv2.aruco, dictionary, None)
+        if not dictionary.startswith("DICT_") or not isinstance(const, int):
+            raise ValueError(f"dictionary must name a cv2.aruco predefined dictionary (e.g. 'DICT_4X4_50'), "
+                             f"got {dictionary!r}")
+        dictionary = const
+    if isinstance(dictionary, bool) or not isinstance(dictionary, (int, np.integer)):
+        raise ValueError(f"dictionary must be a name, a cv2.aruco.DICT_* constant or a Dictionary, "
+                         f"got {dictionary!r}")
+    return cv2.aruco.getPredefinedDictionary(int(dictionary))
+
+
+# --------------------------------------------------------------------------------------------
+# planar patterns
+
+
+@dataclass(frozen=True, eq=False)
+class PlanarPattern:
+    """A piecewise-constant planar pattern: a (possibly non-uniform) grid of grey cells.
+
+    Parameters
+    ----------
+    values : (ny, nx) array_like
+        Grey level of each cell (0–255); row ``j`` spans ``edges_y_m[j]..edges_y_m[j+1]``.
+    edges_x_m : (nx + 1,) array_like
+        Increasing cell boundaries along plane X, metres.
+    edges_y_m : (ny + 1,) array_like
+        Increasing cell boundaries along plane Y, metres.
+    outside_grey : float
+        Grey level outside the grid (the backdrop), 0–255.
+    """
+
+    values: np.ndarray
+    edges_x_m: np.ndarray
+    edges_y_m: np.ndarray
+    outside_grey: float = 110.0
+
+    def __post_init__(self) -> None:
+        vals = np.array(self.values, dtype=np.float64)
+        ex = np.array(self.edges_x_m, dtype=np.float64).reshape(-1)
+        ey = np.array(self.edges_y_m, dtype=np.float64).reshape(-1)
+        if vals.ndim != 2 or vals.size == 0:
+            raise ValueError(f"values must be a non-empty 2-D array, got shape {vals.shape}")
+        if ex.shape != (vals.shape[1] + 1,) or not np.all(np.diff(ex) > 0):
+            raise ValueError(f"edges_x_m must be {vals.shape[1] + 1} increasing boundaries, got {ex.shape}")
+        if ey.shape != (vals.shape[0] + 1,) or not np.all(np.diff(ey) > 0):
+            raise ValueError(f"edges_y_m must be {vals.shape[0] + 1} increasing boundaries, got {ey.shape}")
+        if not math.isfinite(self.outside_grey):
+            raise ValueError(f"outside_grey must be finite, got {self.outside_grey!r}")
+        padded = np.pad(vals, 1, constant_values=float(self.outside_grey))
+        for a in (vals, ex, ey, padded):
+            a.setflags(write=False)
+        object.__setattr__(self, "values", vals)
+        object.__setattr__(self, "edges_x_m", ex)
+        object.__setattr__(self, "edges_y_m", ey)
+        object.__setattr__(self, "_padded", padded)
+
+    @property
+    def extent_m(self) -> tuple[float, float, float, float]:
+        """``(x_min, x_max, y_min, y_max)`` of the grid, metres."""
+        return (float(self.edges_x_m[0]), float(self.edges_x_m[-1]),
+                float(self.edges_y_m[0]), float(self.edges_y_m[-1]))
+
+    def outline_m(self) -> np.ndarray:
+        """The four corners of the grid's outer boundary, (4, 2) metres."""
+        x0, x1, y0, y1 = self.extent_m
+        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+
+    def sample(self, x_m: np.ndarray, y_m: np.ndarray, half_x_m: np.ndarray,
+               half_y_m: np.ndarray) -> np.ndarray:
+        """Box-filtered pattern value at plane points.
+
+        Parameters
+        ----------
+        x_m, y_m : ndarray
+            Plane coordinates of the sample centres, metres (NaN → outside grey).
+        half_x_m, half_y_m : ndarray
+            Half-extent of each sample's footprint along plane X and Y, metres.
+
+        Returns
+        -------
+        ndarray
+            Grey levels (float64), same shape as ``x_m``.
+        """
+        ix, nx_idx, wx = _axis_weights(x_m, half_x_m, self.edges_x_m)
+        iy, ny_idx, wy = _axis_weights(y_m, half_y_m, self.edges_y_m)
+        p = self._padded
+        return (wx * wy * p[iy, ix] + (1 - wx) * wy * p[iy, nx_idx]
+                + wx * (1 - wy) * p[ny_idx, ix] + (1 - wx) * (1 - wy) * p[ny_idx, nx_idx])
+
+
+def _axis_weights(c: np.ndarray, half: np.ndarray, edges: np.ndarray):
+    """Cell index (in the 1-padded grid), neighbour index and own-cell weight along one axis."""
+    c = np.where(np.isfinite(c), c, edges[0] - 1e3)
+    n = edges.size
+    i = np.searchsorted(edges, c, side="right")  # 0 = before the grid, n = after it
+    left = edges[np.clip(i - 1, 0, n - 1)]
+    right = edges[np.clip(i, 0, n - 1)]
+    dl = np.where(i > 0, c - left, np.inf)
+    dr = np.where(i < n, right - c, np.inf)
+    use_left = dl < dr
+    d = np.minimum(dl, dr)
+    nb = np.where(use_left, i - 1, i + 1)
+    nb = np.clip(nb, 0, n)
+    w = np.clip(0.5 + d / np.maximum(2.0 * half, 1e-15), 0.5, 1.0)
+    return i, nb, w
+
+
+@dataclass(frozen=True)
+class ChessboardSpec:
+    """A printed chessboard calibration target.
+
+    Parameters
+    ----------
+    pattern_size : (int, int)
+        Inner corners ``(columns, rows)`` as OpenCV counts them, e.g. ``(9, 6)``.
+    square_size_m : float
+        Side of one square, metres.
+    margin_m : float
+        Width of the white paper margin around the squares, metres.
+    black_grey, white_grey : float
+        Grey levels of the black squares and of the white squares/margin (0–255).
+    """
+
+    pattern_size: tuple[int, int] = (9, 6)
+    square_size_m: float = 0.025
+    margin_m: float = 0.006
+    black_grey: float = 30.0
+    white_grey: float = 215.0
+
+    def __post_init__(self) -> None:
+        ps = tuple(self.pattern_size)
+        if len(ps) != 2 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 2
+                                   for v in ps):
+            raise ValueError(f"pattern_size must be two integers >= 2, got {self.pattern_size!r}")
+        object.__setattr__(self, "pattern_size", (int(ps[0]), int(ps[1])))
+        if not (math.isfinite(self.square_size_m) and self.square_size_m > 0):
+            raise ValueError(f"square_size_m must be > 0, got {self.square_size_m!r}")
+        if not (math.isfinite(self.margin_m) and self.margin_m >= 0):
+            raise ValueError(f"margin_m must be >= 0, got {self.margin_m!r}")
+        for name in ("black_grey", "white_grey"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 <= v <= 255):
+                raise ValueError(f"{name} must be in [0, 255], got {v!r}")
+
+    def object_points(self) -> np.ndarray:
+        """Inner-corner positions ``(i·s, j·s, 0)`` in OpenCV order (row-major), (N, 3) metres."""
+        nx, ny = self.pattern_size
+        j, i = np.mgrid[0:ny, 0:nx]
+        pts = np.stack([i.ravel(), j.ravel(), np.zeros(nx * ny)], axis=-1) * self.square_size_m
+        pts[:, 2] = 0.0
+        return pts
+
+    @property
+    def centre_m(self) -> np.ndarray:
+        """Plane coordinates of the centre of the inner-corner grid, metres."""
+        nx, ny = self.pattern_size
+        return np.array([(nx - 1) / 2, (ny - 1) / 2]) * self.square_size_m
+
+    def pattern(self, outside_grey: float = 110.0) -> PlanarPattern:
+        """The board as a :class:`PlanarPattern` (squares, then the white margin)."""
+        nx, ny = self.pattern_size
+        s = self.square_size_m
+        sq = np.indices((ny + 1, nx + 1)).sum(axis=0) % 2  # square (-1, -1) is black
+        vals = np.where(sq == 0, self.black_grey, self.white_grey).astype(np.float64)
+        ex = np.arange(-1, nx + 1) * s
+        ey = np.arange(-1, ny + 1) * s
+        if self.margin_m > 0:
+            vals = np.pad(vals, 1, constant_values=self.white_grey)
+            ex = np.concatenate([[ex[0] - self.margin_m], ex, [ex[-1] + self.margin_m]])
+            ey = np.concatenate([[ey[0] - self.margin_m], ey, [ey[-1] + self.margin_m]])
+        return PlanarPattern(vals, ex, ey, outside_grey)
+
+
+@dataclass(frozen=True)
+class CharucoSpec:
+    """A ChArUco board (chessboard with ArUco markers in the white squares).
+
+    Parameters
+    ----------
+    squares : (int, int)
+        Squares ``(columns, rows)``, e.g. ``(5, 7)``.
+    square_size_m, marker_size_m : float
+        Square side and marker side, metres.
+    dictionary : str
+        Predefined ArUco dictionary name.
+    cells_per_square : int
+        Resolution of the generated board bitmap (cells per square); must make the marker bits
+        fall on whole cells (checked).
+    """
+
+    squares: tuple[int, int] = (5, 7)
+    square_size_m: float = 0.04
+    marker_size_m: float = 0.02
+    dictionary: str = "DICT_6X6_250"
+    cells_per_square: int = 32
+
+    def __post_init__(self) -> None:
+        if self.marker_size_m >= self.square_size_m or self.marker_size_m <= 0:
+            raise ValueError(f"marker_size_m must be in (0, square_size_m), got {self.marker_size_m!r}")
+        aruco_dictionary(self.dictionary)
+
+    def board(self) -> cv2.aruco.CharucoBoard:
+        """The OpenCV :class:`cv2.aruco.CharucoBoard`."""
+        return cv2.aruco.CharucoBoard(tuple(self.squares), self.square_size_m, self.marker_size_m,
+                                      aruco_dictionary(self.dictionary))
+
+    def pattern(self, outside_grey: float = 110.0, black_grey: float = 30.0,
+                white_grey: float = 215.0) -> PlanarPattern:
+        """The board bitmap as a :class:`PlanarPattern`, plane origin at the board's top-left."""
+        nx, ny = self.squares
+        c = self.cells_per_square
+        img = self.board().generateImage((nx * c, ny * c), marginSize=0, borderBits=1)
+        vals = black_grey + (white_grey - black_grey) * (img.astype(np.float64) / 255.0)
+        cell = self.square_size_m / c
+        ex = np.arange(nx * c + 1) * cell
+        ey = np.arange(ny * c + 1) * cell
+        return PlanarPattern(vals, ex, ey, outside_grey)
+
+
+# --------------------------------------------------------------------------------------------
+# rendering
+
+
+def _jacobian(coords: np.ndarray) -> tuple[np.ndarray, ...]:
+    x, y = coords[..., 0], coords[..., 1]
+    dxdv, dxdu = np.gradient(x)
+    dydv, dydu = np.gradient(y)
+    return dxdu, dxdv, dydu, dydv
+
+
+def render_pattern(camera: CameraModel, pose: PlanePose, pattern: PlanarPattern,
+                   rng: np.random.Generator | None = None, *, noise_std: float = 2.0,
+                   vignetting: float = 0.1, supersample: int = 3, blur_sigma_px: float = 0.0) -> np.ndarray:
+    """Ray-cast a planar pattern through the camera (with distortion) into an 8-bit image.
+
+    Parameters
+    ----------
+    camera : CameraModel
+        Camera intrinsics and distortion.
+    pose : PlanePose
+        Pose of the pattern plane in the camera frame.
+    pattern : PlanarPattern
+        What is printed on the plane.
+    rng : numpy.random.Generator, optional
+        Source of the sensor noise (required when ``noise_std > 0``).
+    noise_std : float
+        Gaussian sensor noise, grey levels.
+    vignetting : float
+        Fractional brightness loss at the image corners (quadratic in radius).
+    supersample : int
+        Sub-pixels per pixel along each axis (each is box-filtered analytically as well).
+    blur_sigma_px : float
+        Optional Gaussian optical blur, px (0 = none).
+
+    Returns
+    -------
+    (H, W) ndarray of uint8
+    """
+    if not isinstance(supersample, (int, np.integer)) or supersample < 1:
+        raise ValueError(f"supersample must be a positive integer, got {supersample!r}")
+    if not (math.isfinite(noise_std) and noise_std >= 0):
+        raise ValueError(f"noise_std must be >= 0, got {noise_std!r}")
+    if noise_std > 0 and rng is None:
+        raise ValueError("rng is required when noise_std > 0 (pass numpy.random.default_rng(seed))")
+    coords = plane_coordinates(camera, pose)
+    dxdu, dxdv, dydu, dydv = _jacobian(coords)
+    # NaN gradients next to invalid pixels: those pixels see the backdrop anyway.
+    for a in (dxdu, dxdv, dydu, dydv):
+        np.nan_to_num(a, copy=False, nan=0.0)
+    n = int(supersample)
+    half_x = 0.5 / n * (np.abs(dxdu) + np.abs(dxdv))
+    half_y = 0.5 / n * (np.abs(dydu) + np.abs(dydv))
+    x0, y0 = coords[..., 0], coords[..., 1]
+    # Only pixels whose footprint can touch the pattern grid are evaluated; the rest see the
+    # backdrop.
+    xmin, xmax, ymin, ymax = pattern.extent_m
+    reach_x, reach_y = 4.0 * n * half_x, 4.0 * n * half_y
+    roi = ((x0 >= xmin - reach_x) & (x0 <= xmax + reach_x) & (y0 >= ymin - reach_y) & (y0 <= ymax + reach_y))
+    img = np.full(x0.shape, float(pattern.outside_grey))
+    if roi.any():
+        xs, ys, hx, hy = x0[roi], y0[roi], half_x[roi], half_y[roi]
+        jxu, jxv, jyu, jyv = dxdu[roi], dxdv[roi], dydu[roi], dydv[roi]
+        acc = np.zeros(xs.shape, dtype=np.float64)
+        offs = (np.arange(n) + 0.5) / n - 0.5
+        for b in offs:
+            for a in offs:
+                acc += pattern.sample(xs + a * jxu + b * jxv, ys + a * jyu + b * jyv, hx, hy)
+        img[roi] = acc / (n * n)
+    if blur_sigma_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), sigmaX=float(blur_sigma_px))
+    if vignetting:
+        h, w = img.shape
+        u, v = np.meshgrid(np.arange(w), np.arange(h))
+        r2 = ((u - camera.cx_px) / (w / 2)) ** 2 + ((v - camera.cy_px) / (h / 2)) ** 2
+        img = img * (1.0 - vignetting * r2 / r2.max())
+    if noise_std > 0:
+        img = img + rng.normal(0.0, noise_std, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def _rotation(tilt_x_deg: float, tilt_y_deg: float, roll_deg: float) -> np.ndarray:
+    ax, ay, az = (math.radians(t) for t in (tilt_x_deg, tilt_y_deg, roll_deg))
+    rx = np.array([[1, 0, 0], [0, math.cos(ax), -math.sin(ax)], [0, math.sin(ax), math.cos(ax)]])
+    ry = np.array([[math.cos(ay), 0, math.sin(ay)], [0, 1, 0], [-math.sin(ay), 0, math.cos(ay)]])
+    rz = np.array([[math.cos(az), -math.sin(az), 0], [math.sin(az), math.cos(az), 0], [0, 0, 1]])
+    return rx @ ry @ rz
+
+
+def _board_pose(camera: CameraModel, centre_m: np.ndarray, distance_m: float, centre_px: tuple[float, float],
+                tilt_x_deg: float, tilt_y_deg: float, roll_deg: float) -> PlanePose:
+    rot = _rotation(tilt_x_deg, tilt_y_deg, roll_deg)
+    ray = np.array([(centre_px[0] - camera.cx_px) / camera.fx_px, (centre_px[1] - camera.cy_px) / camera.fy_px, 1.0])
+    origin = distance_m * ray - rot[:, :2] @ centre_m
+    return PlanePose(rotation=rot, origin_m=origin)
+
+
+def random_board_poses(camera: CameraModel, board: ChessboardSpec | CharucoSpec, n_views: int,
+                       rng: np.random.Generator, *, max_tilt_deg: float = 40.0,
+                       distance_range_m: tuple[float, float] = (0.3, 0.75), max_roll_deg: float = 20.0,
+                       border_px: float = 3.0, max_tries: int = 20000) -> list[PlanePose]:
+    """Varied poses in which the whole board (with its margin) is visible.
+
+    Each pose draws a distance (uniform in ``distance_range_m``), tilts about the plane X and Y
+    axes (uniform in ±``max_tilt_deg``, at least one of them above a third of it so that no
+    view is fronto-parallel), an in-plane roll (±``max_roll_deg``) and the pixel where the
+    board centre appears: view ``k`` aims at the ``k mod 9``-th of the 4 image corners, 4 edge
+    midpoints and the centre (jittered), and the board is slid from the principal point
+    towards it as far as its outline stays ``border_px`` inside the image, so that the corners
+    cover the image borders where the distortion is strongest. Poses not visible even at the
+    principal point are redrawn.
+
+    Parameters
+    ----------
+    camera : CameraModel
+    board : ChessboardSpec or CharucoSpec
+    n_views : int
+        Number of poses.
+    rng : numpy.random.Generator
+        Seeded generator (``numpy.random.default_rng(seed)``); the poses depend only on it.
+    max_tilt_deg, max_roll_deg : float
+        Angle limits, degrees.
+    distance_range_m : (float, float)
+        Range of the board-centre depth, metres.
+    border_px : float
+        Minimum distance of the board outline from the image border, px.
+    max_tries : int
+        Give up (ValueError) after this many rejected draws.
+
+    Returns
+    -------
+    list of PlanePose
+    """
+    if n_views < 1:
+        raise ValueError(f"n_views must be >= 1, got {n_views!r}")
+    lo, hi = distance_range_m
+    if not (0 < lo <= hi):
+        raise ValueError(f"distance_range_m must be 0 < min <= max, got {distance_range_m!r}")
+    pattern = board.pattern()
+    centre = board.centre_m if isinstance(board, ChessboardSpec) else np.array(pattern.extent_m)[[1, 3]] / 2
+    outline = pattern.outline_m()
+    # Densify the outline so that distortion bulges between its corners are caught as well.
+    t = np.linspace(0, 1, 9)[:-1, None]
+    dense = np.concatenate([outline[k] + t * (outline[(k + 1) % 4] - outline[k]) for k in range(4)])
+    w, h = camera.width_px, camera.height_px
+
+    def visible(pose: PlanePose) -> bool:
+        pts = pose.to_camera(dense)
+        if np.any(pts[:, 2] <= 0.05):
+            return False
+        uv = camera.project(pts)
+        return bool(np.all(np.isfinite(uv)) and uv[:, 0].min() >= border_px and uv[:, 0].max() <= w - 1 - border_px
+                    and uv[:, 1].min() >= border_px and uv[:, 1].max() <= h - 1 - border_px)
+
+    # Placement targets cycle through the 4 image corners, the 4 edge midpoints and the centre:
+    # the board is slid from the image centre towards the target as far as it stays visible.
+    targets = [(0, 0), (1, 1), (1, 0), (0, 1), (0.5, 0), (0.5, 1), (0, 0.5), (1, 0.5), (0.5, 0.5)]
+    poses: list[PlanePose] = []
+    tries = 0
+    while len(poses) < n_views:
+        tries += 1
+        if tries > max_tries:
+            raise ValueError(f"random_board_poses: only {len(poses)} of {n_views} visible poses after "
+                             f"{max_tries} draws; reduce the board or widen distance_range_m")
+        d = rng.uniform(lo, hi)
+        tx, ty = rng.uniform(-max_tilt_deg, max_tilt_deg, 2)
+        if max(abs(tx), abs(ty)) < max_tilt_deg / 3:
+            continue
+        roll = rng.uniform(-max_roll_deg, max_roll_deg)
+        tu, tv = targets[len(poses) % len(targets)]
+        target = np.array([tu * (w - 1), tv * (h - 1)]) + rng.normal(0.0, 0.05, 2) * (w, h)
+        mid = np.array([camera.cx_px, camera.cy_px])
+        if not visible(_board_pose(camera, centre, d, tuple(mid), tx, ty, roll)):
+            continue
+        lo_f, hi_f = 0.0, 1.0  # bisection on the fraction of the way to the target
+        if visible(_board_pose(camera, centre, d, tuple(mid + (target - mid)), tx, ty, roll)):
+            lo_f = 1.0
+        else:
+            for _ in range(12):
+                f = 0.5 * (lo_f + hi_f)
+                if visible(_board_pose(camera, centre, d, tuple(mid + f * (target - mid)), tx, ty, roll)):
+                    lo_f = f
+                else:
+                    hi_f = f
+        c_px = mid + lo_f * (target - mid)
+        poses.append(_board_pose(camera, centre, d, tuple(c_px), tx, ty, roll))
+    logger.debug("random_board_poses: %d poses from %d draws", n_views, tries)
+    return poses
+
+
+def render_chessboard_views(camera: CameraModel | None = None, board: ChessboardSpec | None = None,
+                            n_views: int = 20, seed: int = 0, *, noise_std: float = 2.0,
+                            supersample: int = 3, **pose_kwargs) -> tuple[list[np.ndarray], list[PlanePose]]:
+    """Render ``n_views`` chessboard views in random visible poses (seeded).
+
+    Parameters
+    ----------
+    camera : CameraModel, optional
+        Default: the thesis C920.
+    board : ChessboardSpec, optional
+        Default: 9 × 6 inner corners, 25 mm squares.
+    n_views : int
+        Number of views.
+    seed : int
+        Seed of ``numpy.random.default_rng`` for poses and noise.
+    noise_std : float
+        Sensor noise, grey levels.
+    supersample : int
+        Sub-pixels per axis.
+    **pose_kwargs
+        Passed to :func:`random_board_poses`.
+
+    Returns
+    -------
+    images : list of (H, W) uint8 arrays
+    poses : list of PlanePose
+        The true board poses (plane origin at inner corner (0, 0)).
+    """
+    camera = camera or CameraModel.thesis_c920()
+    board = board or ChessboardSpec()
+    rng = np.random.default_rng(seed)
+    poses = random_board_poses(camera, board, n_views, rng, **pose_kwargs)
+    pattern = board.pattern()
+    images = [render_pattern(camera, p, pattern, rng, noise_std=noise_std, supersample=supersample)
+              for p in poses]
+    return images, poses
+
+
+@dataclass(frozen=True, eq=False)
+class MarkerScene:
+    """A rendered view of ArUco markers lying in the bending plane.
+
+    Attributes
+    ----------
+    image : (H, W) uint8 ndarray
+    pose : PlanePose
+        True pose of the bending plane.
+    marker_ids : tuple of int
+    centres_m : (N, 2) ndarray
+        Marker centres in bending-plane coordinates, metres.
+    marker_length_m : float
+        Side of each marker's black square, metres.
+    tilt_deg : float
+        True angle between the optical axis and the plane normal, degrees.
+    """
+
+    image: np.ndarray
+    pose: PlanePose
+    marker_ids: tuple
+    centres_m: np.ndarray
+    marker_length_m: float
+    tilt_deg: float = field(default=0.0)
+
+
+def render_marker_scene(camera: CameraModel | None = None, *, tilt_deg: tuple[float, float] = (0.0, 0.0),
+                        marker_ids: tuple[int, ...] = (0, 1, 2, 3), marker_length_m: float = 0.02,
+                        spacing_m: float = 0.035, distance_m: float = 0.152,
+                        centre_px: tuple[float, float] | None = None,
+                        dictionary: str | int = "DICT_4X4_50", rng: np.random.Generator | None = None,
+                        noise_std: float = 2.0, supersample: int = 3, backdrop_grey: float = 150.0,
+                        white_grey: float = 215.0, black_grey: float = 30.0) -> MarkerScene:
+    """Render ArUco markers printed in the bending plane, the plane tilted by ``tilt_deg``.
+
+    The markers sit on a white card in a row-major grid of up to 2 columns, ``spacing_m``
+    apart, centred on ``centre_px`` (default: the principal point); each has a white quiet
+    zone of one bit around it.
+
+    Parameters
+    ----------
+    camera : CameraModel, optional
+        Default: thesis C920.
+    tilt_deg : (float, float)
+        Rotation of the plane about its X and then Y axis, degrees (``(0, 0)`` = parallel).
+    marker_ids : tuple of int
+        Dictionary ids to print.
+    marker_length_m : float
+        Side of the marker (black border included), metres.
+    spacing_m : float
+        Centre-to-centre marker spacing, metres.
+    distance_m : float
+        Depth of the plane origin (grid centre), metres (the rig's 0.152 m by default).
+    dictionary : str or int
+        Predefined ArUco dictionary.
+    rng : numpy.random.Generator, optional
+        Noise source (required if ``noise_std > 0``).
+    noise_std, supersample :
+        As in :func:`render_pattern`.
+
+    Returns
+    -------
+    MarkerScene
+    """
+    camera = camera or CameraModel.thesis_c920()
+    d = aruco_dictionary(dictionary)
+    nbits = d.markerSize + 2
+    bit = marker_length_m / nbits
+    ids = tuple(int(i) for i in marker_ids)
+    if not ids:
+        raise ValueError("marker_ids must not be empty")
+    ncol = min(2, len(ids))
+    nrow = math.ceil(len(ids) / ncol)
+    if spacing_m < marker_length_m + 2 * bit:
+        raise ValueError(f"spacing_m={spacing_m} leaves no quiet zone between markers of {marker_length_m} m")
+    # Cell grid: one column of cells per bit; the card spans the marker grid plus one quiet bit.
+    cells_per_pitch = spacing_m / bit
+    k = round(cells_per_pitch)
+    if abs(cells_per_pitch - k) > 1e-6:
+        spacing_m = k * bit  # snap so that every marker's bits fall on whole cells
+    pad = 2
+    gx = (ncol - 1) * k + nbits + 2 * pad
+    gy = (nrow - 1) * k + nbits + 2 * pad
+    vals = np.full((gy, gx), white_grey)
+    centres = []
+    for n, mid in enumerate(ids):
+        r, c = divmod(n, ncol)
+        bits = cv2.aruco.generateImageMarker(d, mid, nbits, borderBits=1)
+        bits = black_grey + (white_grey - black_grey) * (bits.astype(np.float64) / 255.0)
+        # Plane Y points up: grid row index grows with Y, so marker row 0 (top) goes last.
+        y0 = pad + (nrow - 1 - r) * k
+        x0 = pad + c * k
+        vals[y0:y0 + nbits, x0:x0 + nbits] = bits[::-1]
+        centres.append(((x0 + nbits / 2) * bit, (y0 + nbits / 2) * bit))
+    ex = np.arange(gx + 1) * bit
+    ey = np.arange(gy + 1) * bit
+    mid_xy = np.array([gx * bit / 2, gy * bit / 2])
+    ex, ey = ex - mid_xy[0], ey - mid_xy[1]
+    centres_m = np.array(centres) - mid_xy
+    pattern = PlanarPattern(vals, ex, ey, backdrop_grey)
+    if centre_px is None:
+        centre_px = (camera.cx_px, camera.cy_px)
+    pose = PlanePose.facing_camera(distance_m, centre_px, camera, tilt_deg)
+    image = render_pattern(camera, pose, pattern, rng, noise_std=noise_std, supersample=supersample)
+    tilt = math.degrees(math.acos(min(1.0, abs(float(pose.normal[2])))))
+    return MarkerScene(image, pose, ids, centres_m, float(marker_length_m), tilt)

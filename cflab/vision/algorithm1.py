@@ -1,0 +1,259 @@
+"""Algorithm 1 of the thesis (§3.3.1): ordered points on the shaft by vertical column search.
+
+The thesis's pseudo-code (Algorithm 1, Fig 3.3)::
+
+    GrayscaleFunction(RGB image); ThresholdFunction(Gray image)
+    Flag = False; j = 0
+    for i = 0; i <= width; i += skip:
+        for j; j <= height; j += 1:
+            Flag = False
+            if pixel [i, j] == 0:                      # catheter pixels are 0 after the threshold
+                record (i, j); Flag = True
+                j = "horizontal location of the point + 30"
+                break
+        if Flag == False: break                        # first column without catheter: the tip
+
+Two implementations of the same rule:
+
+* :func:`algorithm1_points` — the reference, a readable transcription with pure Python loops;
+* :func:`algorithm1_points_fast` — vectorised (numpy), returning exactly the same points.
+
+Choices where the pseudo-code is ambiguous (parameters of both functions)
+--------------------------------------------------------------------------
+Threshold
+    ``cv2.threshold(grey, threshold, 255, THRESH_BINARY)``: a pixel is a catheter pixel (0 in
+    the binary image) iff ``grey <= threshold``.
+Restart row (``restart_offset_px``)
+    The pseudo-code restarts the next column's scan at "the location of the point + 30" and
+    never resets ``j`` to 0. Read literally in image rows (y down) that starts the next scan 30
+    rows *below* the shaft, which would end the search on the second column — it cannot have
+    produced the thesis's 106 points. We read it as a margin against the shaft rising between
+    columns: the next column's scan starts ``restart_offset_px`` rows *above* the previous
+    point (clipped to row 0); a negative value starts below it. Default 30, the thesis's number.
+    "Near" therefore means: within ``restart_offset_px`` rows above the previous point. Where
+    the shaft rises by more than that between two search columns, the restart row lies inside
+    (or below) the shaft and the recorded point is the restart row itself (or the scan ends);
+    that is the rule's behaviour, kept on purpose.
+Nothing found below the restart row (``on_miss``)
+    ``"stop"`` (default, the pseudo-code): the column counts as "no catheter pixel" and the
+    scan ends — the last recorded point is the tip. ``"rescan"``: search the rows above the
+    restart row too (from row 0) before giving up.
+Column range
+    ``i = 0, skip, 2·skip, …`` while ``i < width`` (the pseudo-code's ``i <= width`` would read
+    past the last column).
+
+Points are returned as a ``(k, 2)`` float array of (x, y) pixel coordinates (x right, y down),
+ordered from the left border to the tip. A frame without any catheter pixel in column 0
+raises :class:`CatheterNotFoundError`.
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+__all__ = ["CatheterNotFoundError", "algorithm1_points", "algorithm1_points_fast", "SearchPath",
+           "as_grey"]
+
+log = logging.getLogger(__name__)
+
+_ON_MISS = ("stop", "rescan")
+
+
+class CatheterNotFoundError(ValueError):
+    """No catheter found in a frame (e.g. Algorithm 1's first search column has no catheter pixel)."""
+
+
+class SearchPath(NamedTuple):
+    """One vertical search of Algorithm 1: column ``x_px``, rows ``y0_px``..``y1_px`` scanned
+    (inclusive); ``found`` says whether it ended on a catheter pixel (at ``y1_px``)."""
+
+    x_px: int
+    y0_px: int
+    y1_px: int
+    found: bool
+
+
+def _check_image(image) -> np.ndarray:
+    """Validate an 8-bit grey ``(H, W)`` / ``(H, W, 1)`` or BGR ``(H, W, 3)`` frame."""
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"image must be a numpy array (8-bit grey (H, W) or BGR (H, W, 3)), "
+                         f"got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ValueError(f"image must have dtype uint8 (8-bit grey or BGR), got {image.dtype}")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
+        raise ValueError(f"image must be 8-bit grey (H, W) or BGR (H, W, 3), got shape {image.shape}")
+    if image.shape[0] < 2 or image.shape[1] < 2:
+        raise ValueError(f"image must be at least 2x2 pixels, got shape {image.shape}")
+    return image
+
+
+def as_grey(image) -> np.ndarray:
+    """Validated 8-bit grey view/copy of a grey or BGR frame (``cv2.COLOR_BGR2GRAY``)."""
+    image = _check_image(image)
+    if image.ndim == 3:
+        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    return image
+
+
+def _check_params(skip_px, threshold, restart_offset_px, on_miss) -> tuple[int, float, int]:
+    if isinstance(skip_px, bool) or not isinstance(skip_px, (int, np.integer)) or skip_px < 1:
+        raise ValueError(f"skip_px must be a positive integer (pixels), got {skip_px!r}")
+    if isinstance(threshold, bool) or not isinstance(threshold, (int, float, np.integer, np.floating)) \
+            or not 0 <= threshold < 255:
+        raise ValueError(f"threshold must be a grey level in [0, 255), got {threshold!r}")
+    if isinstance(restart_offset_px, bool) or not isinstance(restart_offset_px, (int, np.integer)):
+        raise ValueError(f"restart_offset_px must be an integer (pixels), got {restart_offset_px!r}")
+    if on_miss not in _ON_MISS:
+        raise ValueError(f"on_miss must be one of {_ON_MISS}, got {on_miss!r}")
+    return int(skip_px), float(threshold), int(restart_offset_px)
+
+
+def algorithm1_points(image: np.ndarray, skip_px: int = 15, threshold: float = 100, *,
+                      restart_offset_px: int = 30, on_miss: str = "stop",
+                      return_paths: bool = False):
+    """Algorithm 1 of the thesis, transcribed with plain Python loops (the reference).
+
+    Parameters
+    ----------
+    image : ndarray of uint8
+        Grey ``(H, W)`` or BGR ``(H, W, 3)`` frame.
+    skip_px : int
+        Distance between search columns, px (the thesis: 5, 15, 24; 10 in chapter 4).
+    threshold : float
+        Fixed binary threshold, grey level; catheter pixels have ``grey <= threshold``.
+    restart_offset_px : int
+        The next column's scan starts this many rows above the previous point (clipped to 0).
+    on_miss : {"stop", "rescan"}
+        What a scan that finds nothing below its restart row does (see the module notes).
+    return_paths : bool
+        Also return the vertical searches made (for Fig 3.3c).
+
+    Returns
+    -------
+    points : (k, 2) ndarray of float
+        (x, y) px of the recorded points, left border first, the tip last.
+    paths : list of SearchPath
+        Only with ``return_paths=True``.
+
+    Raises
+    ------
+    CatheterNotFoundError
+        If the first column holds no catheter pixel.
+    ValueError
+        Wrong image dtype/shape or parameters.
+    """
+    skip_px, threshold, offset = _check_params(skip_px, threshold, restart_offset_px, on_miss)
+    grey = as_grey(image)
+    _, binary = cv2.threshold(grey, threshold, 255, cv2.THRESH_BINARY)  # catheter pixels = 0
+    height, width = binary.shape
+    points: list[tuple[int, int]] = []
+    paths: list[SearchPath] = []
+    j = 0
+    for i in range(0, width, skip_px):
+        flag = False
+        start = j
+        row = start
+        for row in range(start, height):
+            if binary[row, i] == 0:
+                points.append((i, row))
+                flag = True
+                break
+        if not flag and on_miss == "rescan" and start > 0:
+            for row in range(0, start):
+                if binary[row, i] == 0:
+                    points.append((i, row))
+                    flag = True
+                    break
+        if return_paths:
+            if flag and row < start:  # found by the rescan from the top
+                paths.append(SearchPath(i, start, height - 1, False))
+                paths.append(SearchPath(i, 0, row, True))
+            else:
+                paths.append(SearchPath(i, start, row if flag else height - 1, flag))
+        if not flag:
+            break
+        j = min(max(row - offset, 0), height)  # restart row (clipped to the frame)
+    if not points:
+        raise CatheterNotFoundError(
+            f"Algorithm 1: no catheter pixel (grey <= {threshold:g}) in the first search column "
+            f"(x = 0) of a {width}x{height} frame")
+    out = np.asarray(points, dtype=float)
+    return (out, paths) if return_paths else out
+
+
+def algorithm1_points_fast(image: np.ndarray, skip_px: int = 15, threshold: float = 100, *,
+                           restart_offset_px: int = 30, on_miss: str = "stop") -> np.ndarray:
+    """Algorithm 1, vectorised: the same points as :func:`algorithm1_points`, faster.
+
+    Only the search columns are converted to grey and thresholded; the catheter pixels of all
+    search columns are listed once (sorted flat indices ``column·H + row``), and each column's
+    search "first catheter pixel at or below the restart row" is one bisection in that list
+    (cost: one strided compare of the search columns plus O(dark pixels · log)).
+
+    Parameters
+    ----------
+    image, skip_px, threshold, restart_offset_px, on_miss
+        As :func:`algorithm1_points`.
+
+    Returns
+    -------
+    (k, 2) ndarray of float
+        (x, y) px, left border first, the tip last.
+
+    Raises
+    ------
+    CatheterNotFoundError, ValueError
+        As :func:`algorithm1_points`.
+    """
+    skip_px, threshold, offset = _check_params(skip_px, threshold, restart_offset_px, on_miss)
+    image = _check_image(image)
+    height, width = image.shape[:2]
+    if image.ndim == 3:  # grey of the search columns only (cvtColor is per-pixel: same values)
+        cols = cv2.cvtColor(np.ascontiguousarray(image[:, ::skip_px]), cv2.COLOR_BGR2GRAY)
+    else:
+        cols = image[:, ::skip_px]
+    # grey <= threshold  <=>  grey <= floor(threshold) for integer grey levels (uint8 compare)
+    dark = cols <= int(np.floor(threshold))  # (H, m); column k is image column k·skip
+    m = dark.shape[1]
+    nz = np.flatnonzero(dark)  # row-major: row·m + k
+    key = (nz % m) * height + nz // m  # column-major: k·H + row
+    key.sort()
+    flat = key.tolist()
+    xs: list[int] = []
+    ys: list[int] = []
+    j = 0
+    lo = bisect.bisect_left
+    n_flat = len(flat)
+    for k in range(m):
+        base = k * height
+        p = lo(flat, base + j)
+        if p < n_flat and flat[p] < base + height:
+            row = flat[p] - base
+        elif on_miss == "rescan" and j > 0:
+            p = lo(flat, base)
+            if p < n_flat and flat[p] < base + j:
+                row = flat[p] - base
+            else:
+                break
+        else:
+            break
+        xs.append(k * skip_px)
+        ys.append(row)
+        j = row - offset if row > offset else 0
+        if j > height:
+            j = height
+    if not xs:
+        raise CatheterNotFoundError(
+            f"Algorithm 1: no catheter pixel (grey <= {threshold:g}) in the first search column "
+            f"(x = 0) of a {width}x{height} frame")
+    out = np.empty((len(xs), 2))
+    out[:, 0] = xs
+    out[:, 1] = ys
+    return out

@@ -1,0 +1,701 @@
+"""Chessboard camera calibration (OpenCV), saved as JSON, and image/point undistortion.
+
+The thesis calibrated its Logitech C920 with a chessboard and OpenCV (``findChessboardCorners``,
+``calibrateCamera``; §2.3.2). :func:`calibrate_chessboard` does the same on real photographs or
+on digital-twin views (:mod:`cflab.sim.boards`):
+
+1. every image is read (file path or array; colour is converted to grey) and all must share one
+   size;
+2. ``cv2.findChessboardCorners`` (adaptive threshold + normalisation) finds the inner corners;
+   a view where the pattern is not found is rejected with that reason;
+3. corners are refined with ``cv2.cornerSubPix`` using a half-window **scaled to the square
+   size seen in that view**: ``clip(round(0.3 · d_min), 2, 11)`` px, where ``d_min`` is the
+   smallest distance between adjacent detected corners. The fixed 11 × 11 half-window of the
+   OpenCV tutorial (a 23 × 23 px window) reaches past the outer squares into the board's
+   margin on small boards: on OpenCV's ``left02.jpg`` it pulls bottom-row corners by up to
+   6.6 px (per-view error 1.22 px, overall RMS 0.41 px); the scaled window gives 0.18 px;
+4. ``cv2.calibrateCameraExtended`` (5-coefficient Brown–Conrady model) gives the intrinsics
+   and per-view RMS reprojection errors;
+5. outlier rule: a view whose per-view RMS exceeds both ``outlier_factor`` × the median
+   per-view RMS and ``outlier_min_px`` is rejected (reason recorded) and the calibration is
+   repeated once on the remaining views, if at least ``min_views`` remain.
+
+Fewer than ``min_views`` usable views, mixed image sizes and unreadable files raise
+:class:`CalibrationError` naming the files.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from cflab.sim.camera import CameraModel
+
+__all__ = [
+    "CalibrationError",
+    "CameraCalibration",
+    "ChessboardDetection",
+    "calibrate_chessboard",
+    "detect_chessboard",
+    "load_images",
+    "subpix_half_window_px",
+    "undistort",
+    "undistort_points",
+    "draw_chessboard",
+    "plot_detected_corners",
+    "plot_undistortion",
+]
+
+logger = logging.getLogger(__name__)
+
+_FORMAT = "cflab.camera_calibration"
+_FORMAT_VERSION = 1
+_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
+
+
+class CalibrationError(ValueError):
+    """Calibration inputs are unusable (too few views, mixed sizes, unreadable files)."""
+
+
+# --------------------------------------------------------------------------------------------
+# image input
+
+
+def _to_grey(img: np.ndarray, name: str) -> np.ndarray:
+    arr = np.asarray(img)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[..., 0]
+    if arr.ndim == 3 and arr.shape[2] in (3, 4):
+        if arr.dtype != np.uint8:
+            arr = _to_uint8(arr, name)
+        code = cv2.COLOR_BGR2GRAY if arr.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        arr = cv2.cvtColor(arr, code)
+    if arr.ndim != 2 or arr.size == 0:
+        raise CalibrationError(f"{name}: expected a grey (H, W) or colour (H, W, 3|4) image, got shape {arr.shape}")
+    return _to_uint8(arr, name)
+
+
+def _to_uint8(arr: np.ndarray, name: str) -> np.ndarray:
+    if arr.dtype == np.uint8:
+        return arr
+    if arr.dtype == np.uint16:
+        return (arr >> 8).astype(np.uint8)
+    if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.number):
+        raise CalibrationError(f"{name}: unsupported image dtype {arr.dtype}")
+    a = arr.astype(np.float64)
+    if not np.all(np.isfinite(a)):
+        raise CalibrationError(f"{name}: image contains NaN or inf")
+    if a.max() <= 1.0 and np.issubdtype(arr.dtype, np.floating):
+        a = a * 255.0  # float images in [0, 1]
+    return np.clip(np.rint(a), 0, 255).astype(np.uint8)
+
+
+def load_images(images: Sequence[str | Path | np.ndarray]) -> tuple[list[np.ndarray], list[str]]:
+    """Read images (paths or arrays) as 8-bit grey arrays of one common size.
+
+    Parameters
+    ----------
+    images : sequence of path or ndarray
+        PNG/JPEG files (colour or grey) or arrays (grey, BGR or BGRA; uint8, uint16 or float).
+
+    Returns
+    -------
+    greys : list of (H, W) uint8 arrays
+    names : list of str
+        File paths, or ``"image[i]"`` for arrays.
+
+    Raises
+    ------
+    CalibrationError
+        Empty input, unreadable files (all named), or images of different sizes (each size with
+        the files that have it).
+    """
+    if isinstance(images, (str, Path, np.ndarray)):
+        raise CalibrationError("images must be a sequence of images or paths (wrap a single one in a list)")
+    items = list(images)
+    if not items:
+        raise CalibrationError("no images given")
+    greys, names, bad = [], [], []
+    for i, item in enumerate(items):
+        if isinstance(item, (str, Path)):
+            name = str(item)
+            p = Path(item)
+            img = cv2.imread(name, cv2.IMREAD_UNCHANGED) if p.is_file() else None
+            if img is None:
+                bad.append(f"{name} ({'not found' if not p.exists() else 'not a readable image'})")
+                continue
+            greys.append(_to_grey(img, name))
+        else:
+            name = f"image[{i}]"
+            greys.append(_to_grey(item, name))
+        names.append(name)
+    if bad:
+        raise CalibrationError(f"cannot read {len(bad)} image file(s): {', '.join(bad)}")
+    sizes: dict[tuple[int, int], list[str]] = {}
+    for g, n in zip(greys, names):
+        sizes.setdefault((g.shape[1], g.shape[0]), []).append(n)
+    if len(sizes) > 1:
+        desc = "; ".join(f"{w}x{h}: {', '.join(ns)}" for (w, h), ns in sizes.items())
+        raise CalibrationError(f"images have different sizes (all views must come from one camera mode): {desc}")
+    return greys, names
+
+
+# --------------------------------------------------------------------------------------------
+# detection
+
+
+def subpix_half_window_px(corners_px: np.ndarray, pattern_size: tuple[int, int],
+                          factor: float = 0.3, max_half_px: int = 11) -> int:
+    """cornerSubPix half-window scaled to the square size seen in a view.
+
+    Parameters
+    ----------
+    corners_px : (N, 2) or (N, 1, 2) array
+        Detected inner corners in OpenCV order, px.
+    pattern_size : (int, int)
+        Inner corners (columns, rows).
+    factor : float
+        Half-window as a fraction of the smallest adjacent-corner distance ``d_min``.
+    max_half_px : int
+        Upper limit (11 = the OpenCV tutorial's window).
+
+    Returns
+    -------
+    int
+        ``clip(round(factor · d_min), 2, max_half_px)`` px.
+    """
+    nx, ny = pattern_size
+    g = np.asarray(corners_px, dtype=np.float64).reshape(ny, nx, 2)
+    d_min = min(np.linalg.norm(np.diff(g, axis=0), axis=-1).min(),
+                np.linalg.norm(np.diff(g, axis=1), axis=-1).min())
+    return int(np.clip(round(factor * d_min), 2, max_half_px))
+
+
+@dataclass(frozen=True, eq=False)
+class ChessboardDetection:
+    """Chessboard corners found in one view.
+
+    Attributes
+    ----------
+    found : bool
+    corners_px : (N, 2) ndarray or None
+        Sub-pixel refined inner corners in OpenCV order, px.
+    half_window_px : int
+        cornerSubPix half-window used (0 if not found).
+    """
+
+    found: bool
+    corners_px: np.ndarray | None
+    half_window_px: int = 0
+
+
+def detect_chessboard(image: np.ndarray, pattern_size: tuple[int, int], *,
+                      window_factor: float = 0.3, fixed_half_window_px: int | None = None) -> ChessboardDetection:
+    """Find and sub-pixel refine the inner corners of a chessboard in one grey image.
+
+    Parameters
+    ----------
+    image : (H, W) uint8 ndarray
+    pattern_size : (int, int)
+        Inner corners (columns, rows), e.g. ``(9, 6)``.
+    window_factor : float
+        See :func:`subpix_half_window_px`.
+    fixed_half_window_px : int, optional
+        Use this cornerSubPix half-window instead of the scaled one (11 = OpenCV tutorial).
+
+    Returns
+    -------
+    ChessboardDetection
+    """
+    grey = _to_grey(image, "image")
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    ok, corners = cv2.findChessboardCorners(grey, tuple(pattern_size), flags=flags)
+    if not ok or corners is None:
+        return ChessboardDetection(False, None, 0)
+    half = fixed_half_window_px or subpix_half_window_px(corners, pattern_size, window_factor)
+    refined = cv2.cornerSubPix(grey, corners.astype(np.float32), (half, half), (-1, -1), _SUBPIX_CRITERIA)
+    return ChessboardDetection(True, refined.reshape(-1, 2).astype(np.float64), int(half))
+
+
+# --------------------------------------------------------------------------------------------
+# result
+
+
+def _as_matrix(value, shape, name) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be numeric with shape {shape}, got {value!r}") from exc
+    if arr.size == int(np.prod(shape)):
+        arr = arr.reshape(shape)
+    if arr.shape != shape or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite with shape {shape}, got shape {arr.shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class CameraCalibration:
+    """Result of a chessboard calibration (intrinsics, distortion, quality).
+
+    Parameters
+    ----------
+    camera_matrix : (3, 3) array_like
+        Intrinsic matrix ``K`` (px).
+    dist_coeffs : (5,) array_like
+        Distortion ``(k1, k2, p1, p2, k3)`` (dimensionless).
+    image_size_px : (int, int)
+        ``(width, height)`` px.
+    rms_error_px : float
+        Overall RMS reprojection error of the used views, px.
+    per_view_errors_px : (M,) array_like
+        RMS reprojection error of each used view, px.
+    used_views : tuple of str
+        Names (file paths or ``image[i]``) of the views in the final calibration.
+    rejected_views : tuple of (str, str)
+        ``(name, reason)`` of each view left out.
+    pattern_size : (int, int)
+        Chessboard inner corners (columns, rows).
+    square_size_m : float
+        Square side, metres.
+    rvecs, tvecs : (M, 3) array_like, optional
+        Board pose of each used view (Rodrigues vector; translation in metres).
+    image_points_px : tuple of (N, 2) arrays, optional
+        Refined corners of each used view, px (not saved to JSON).
+    """
+
+    camera_matrix: np.ndarray
+    dist_coeffs: np.ndarray
+    image_size_px: tuple[int, int]
+    rms_error_px: float
+    per_view_errors_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    used_views: tuple = ()
+    rejected_views: tuple = ()
+    pattern_size: tuple[int, int] = (9, 6)
+    square_size_m: float = 0.025
+    rvecs: np.ndarray | None = None
+    tvecs: np.ndarray | None = None
+    image_points_px: tuple | None = None
+
+    def __post_init__(self) -> None:
+        k = _as_matrix(self.camera_matrix, (3, 3), "camera_matrix")
+        if not (k[0, 0] > 0 and k[1, 1] > 0 and np.allclose(k[2], [0, 0, 1]) and k[1, 0] == 0 and k[0, 1] == 0):
+            raise ValueError(f"camera_matrix must be [[fx,0,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0, got {k.tolist()}")
+        object.__setattr__(self, "camera_matrix", k)
+        object.__setattr__(self, "dist_coeffs", _as_matrix(self.dist_coeffs, (5,), "dist_coeffs"))
+        try:
+            w, h = (int(v) for v in self.image_size_px)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"image_size_px must be (width, height), got {self.image_size_px!r}") from exc
+        if w <= 0 or h <= 0:
+            raise ValueError(f"image_size_px must be positive, got {self.image_size_px!r}")
+        object.__setattr__(self, "image_size_px", (w, h))
+        if not (isinstance(self.rms_error_px, (int, float, np.floating)) and math.isfinite(self.rms_error_px)
+                and self.rms_error_px >= 0):
+            raise ValueError(f"rms_error_px must be a finite number >= 0, got {self.rms_error_px!r}")
+        object.__setattr__(self, "rms_error_px", float(self.rms_error_px))
+        pv = np.array(self.per_view_errors_px, dtype=np.float64).reshape(-1)
+        pv.setflags(write=False)
+        object.__setattr__(self, "per_view_errors_px", pv)
+        used = tuple(str(v) for v in self.used_views)
+        if used and len(used) != pv.size:
+            raise ValueError(f"used_views has {len(used)} names but per_view_errors_px has {pv.size} values")
+        object.__setattr__(self, "used_views", used)
+        try:
+            rej = tuple((str(n), str(r)) for n, r in self.rejected_views)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"rejected_views must be (name, reason) pairs, got {self.rejected_views!r}") from exc
+        object.__setattr__(self, "rejected_views", rej)
+        ps = tuple(int(v) for v in self.pattern_size)
+        if len(ps) != 2 or min(ps) < 2:
+            raise ValueError(f"pattern_size must be two integers >= 2, got {self.pattern_size!r}")
+        object.__setattr__(self, "pattern_size", ps)
+        if not (math.isfinite(self.square_size_m) and self.square_size_m > 0):
+            raise ValueError(f"square_size_m must be > 0, got {self.square_size_m!r}")
+        object.__setattr__(self, "square_size_m", float(self.square_size_m))
+        for name in ("rvecs", "tvecs"):
+            val = getattr(self, name)
+            if val is not None:
+                arr = np.array(val, dtype=np.float64).reshape(-1, 3)
+                arr.setflags(write=False)
+                object.__setattr__(self, name, arr)
+
+    # ------------------------------------------------------------------ accessors
+    @property
+    def fx_px(self) -> float:
+        """Focal length along u, px."""
+        return float(self.camera_matrix[0, 0])
+
+    @property
+    def fy_px(self) -> float:
+        """Focal length along v, px."""
+        return float(self.camera_matrix[1, 1])
+
+    @property
+    def cx_px(self) -> float:
+        """Principal point u, px."""
+        return float(self.camera_matrix[0, 2])
+
+    @property
+    def cy_px(self) -> float:
+        """Principal point v, px."""
+        return float(self.camera_matrix[1, 2])
+
+    @property
+    def n_views(self) -> int:
+        """Number of views in the final calibration."""
+        return int(self.per_view_errors_px.size)
+
+    def to_camera_model(self) -> CameraModel:
+        """The calibration as a :class:`cflab.sim.camera.CameraModel` (drops any skew)."""
+        w, h = self.image_size_px
+        return CameraModel(fx_px=self.fx_px, fy_px=self.fy_px, cx_px=self.cx_px, cy_px=self.cy_px,
+                           dist=tuple(float(c) for c in self.dist_coeffs), width_px=w, height_px=h)
+
+    def summary(self) -> dict:
+        """Headline numbers: fx, fy, cx, cy (px), k1, k2, p1, p2, k3, RMS (px), views."""
+        k1, k2, p1, p2, k3 = (float(c) for c in self.dist_coeffs)
+        return {"fx_px": self.fx_px, "fy_px": self.fy_px, "cx_px": self.cx_px, "cy_px": self.cy_px,
+                "k1": k1, "k2": k2, "p1": p1, "p2": p2, "k3": k3, "rms_error_px": self.rms_error_px,
+                "n_views": self.n_views, "n_rejected": len(self.rejected_views)}
+
+    def to_pandas(self):
+        """Per-view table: ``view``, ``used``, ``rms_error_px`` (NaN if rejected), ``reason``."""
+        import pandas as pd
+
+        rows = [{"view": n, "used": True, "rms_error_px": float(e), "reason": ""}
+                for n, e in zip(self.used_views, self.per_view_errors_px)]
+        rows += [{"view": n, "used": False, "rms_error_px": float("nan"), "reason": r}
+                 for n, r in self.rejected_views]
+        return pd.DataFrame(rows, columns=["view", "used", "rms_error_px", "reason"])
+
+    def plot(self, ax=None):
+        """Bar chart of the per-view RMS reprojection errors (px); returns the axes."""
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(figsize=(6, 3))
+        names = [Path(n).stem for n in self.used_views] or [str(i) for i in range(self.n_views)]
+        ax.bar(range(self.n_views), self.per_view_errors_px, color="C0")
+        ax.axhline(self.rms_error_px, color="C3", lw=1, label=f"overall RMS {self.rms_error_px:.3f} px")
+        ax.set_xticks(range(self.n_views), names, rotation=90, fontsize=7)
+        ax.set_ylabel("RMS reprojection error (px)")
+        ax.legend(fontsize=8)
+        return ax
+
+    # ------------------------------------------------------------------ JSON
+    def to_dict(self) -> dict:
+        """JSON-ready dict (image points are not included)."""
+        d = {
+            "format": _FORMAT, "version": _FORMAT_VERSION,
+            "camera_matrix": self.camera_matrix.tolist(),
+            "dist_coeffs": self.dist_coeffs.tolist(),
+            "image_size_px": list(self.image_size_px),
+            "rms_error_px": self.rms_error_px,
+            "per_view_errors_px": self.per_view_errors_px.tolist(),
+            "used_views": list(self.used_views),
+            "rejected_views": [list(r) for r in self.rejected_views],
+            "pattern_size": list(self.pattern_size),
+            "square_size_m": self.square_size_m,
+        }
+        if self.rvecs is not None:
+            d["rvecs"] = self.rvecs.tolist()
+        if self.tvecs is not None:
+            d["tvecs"] = self.tvecs.tolist()
+        return d
+
+    def save(self, path: str | Path) -> Path:
+        """Write the calibration as JSON and return the path."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        logger.info("saved camera calibration %s", path)
+        return path
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "calibration") -> CameraCalibration:
+        """Build from :meth:`to_dict` output; errors name ``source`` and the field."""
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: expected a JSON object, got {type(data).__name__}")
+        if data.get("format", _FORMAT) != _FORMAT:
+            raise ValueError(f"{source}: field 'format' must be {_FORMAT!r}, got {data.get('format')!r}")
+        required = ("camera_matrix", "dist_coeffs", "image_size_px", "rms_error_px")
+        missing = [k for k in required if k not in data]
+        if missing:
+            raise ValueError(f"{source}: missing field(s) {missing}")
+        known = set(required) | {"format", "version", "per_view_errors_px", "used_views", "rejected_views",
+                                 "pattern_size", "square_size_m", "rvecs", "tvecs"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"{source}: unknown field(s) {unknown}")
+        kwargs = {k: data[k] for k in known - {"format", "version"} if k in data}
+        if "rms_error_px" in kwargs and (isinstance(kwargs["rms_error_px"], bool)
+                                         or not isinstance(kwargs["rms_error_px"], (int, float))):
+            raise ValueError(f"{source}: rms_error_px must be a number, got {kwargs['rms_error_px']!r}")
+        try:
+            return cls(**kwargs)
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"{source}: {exc}") from None
+
+    @classmethod
+    def load(cls, path: str | Path) -> CameraCalibration:
+        """Read a calibration saved by :meth:`save`; errors name the file and the field."""
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ValueError(f"{path}: cannot read calibration file ({exc.strerror})") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{path}: not a UTF-8 JSON file ({exc})") from None
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: not valid JSON: {exc}") from None
+        return cls.from_dict(data, str(path))
+
+
+# --------------------------------------------------------------------------------------------
+# calibration
+
+
+def _calibrate(obj: np.ndarray, pts: list[np.ndarray], size: tuple[int, int], flags: int):
+    criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    out = cv2.calibrateCameraExtended([obj] * len(pts), [p.astype(np.float32).reshape(-1, 1, 2) for p in pts],
+                                      size, None, None, flags=flags, criteria=criteria)
+    rms, k, d, rvecs, tvecs, _, _, per_view = out
+    return float(rms), k, np.asarray(d).reshape(-1)[:5], rvecs, tvecs, np.asarray(per_view).reshape(-1)
+
+
+def calibrate_chessboard(images: Sequence[str | Path | np.ndarray], pattern_size: tuple[int, int] = (9, 6),
+                         square_size_m: float = 0.025, *, min_views: int = 3, window_factor: float = 0.3,
+                         fixed_half_window_px: int | None = None, reject_outliers: bool = True,
+                         outlier_factor: float = 3.0, outlier_min_px: float = 0.5,
+                         flags: int = 0) -> CameraCalibration:
+    """Calibrate a camera from chessboard views.
+
+    Parameters
+    ----------
+    images : sequence of path or ndarray
+        Views of the board: PNG/JPEG paths or arrays, colour or grey, all the same size.
+    pattern_size : (int, int)
+        Inner corners (columns, rows), e.g. ``(9, 6)``.
+    square_size_m : float
+        Square side, metres (only scales the extrinsics).
+    min_views : int
+        Minimum number of usable views (>= 2; default 3).
+    window_factor : float
+        cornerSubPix half-window as a fraction of the square size in px (see
+        :func:`subpix_half_window_px`).
+    fixed_half_window_px : int, optional
+        Fixed cornerSubPix half-window instead (11 reproduces the OpenCV tutorial).
+    reject_outliers : bool
+        Apply the outlier rule (see module docstring) once.
+    outlier_factor, outlier_min_px : float
+        A view is an outlier if its RMS > ``outlier_factor`` × median and > ``outlier_min_px`` px.
+    flags : int
+        Extra ``cv2.CALIB_*`` flags for ``calibrateCamera``.
+
+    Returns
+    -------
+    CameraCalibration
+
+    Raises
+    ------
+    CalibrationError
+        Unreadable files, mixed sizes, or fewer than ``min_views`` views with the pattern
+        (the message lists the files and why each was rejected).
+    """
+    if not (math.isfinite(square_size_m) and square_size_m > 0):
+        raise ValueError(f"square_size_m must be > 0, got {square_size_m!r}")
+    ps = tuple(int(v) for v in pattern_size)
+    if len(ps) != 2 or min(ps) < 2:
+        raise ValueError(f"pattern_size must be two integers >= 2, got {pattern_size!r}")
+    if min_views < 2:
+        raise ValueError(f"min_views must be >= 2, got {min_views!r}")
+    greys, names = load_images(images)
+    size = (greys[0].shape[1], greys[0].shape[0])
+    nx, ny = ps
+    obj = np.zeros((nx * ny, 3), np.float32)
+    obj[:, :2] = np.mgrid[0:nx, 0:ny].T.reshape(-1, 2) * square_size_m
+
+    used_names, used_pts, rejected = [], [], []
+    for g, n in zip(greys, names):
+        det = detect_chessboard(g, ps, window_factor=window_factor, fixed_half_window_px=fixed_half_window_px)
+        if det.found:
+            used_names.append(n)
+            used_pts.append(det.corners_px)
+            logger.debug("%s: %d corners, subpix half-window %d px", n, len(det.corners_px), det.half_window_px)
+        else:
+            rejected.append((n, f"{nx}x{ny} chessboard not found"))
+            logger.info("%s: chessboard %dx%d not found", n, nx, ny)
+
+    def too_few(msg: str) -> CalibrationError:
+        rej = "; ".join(f"{n}: {r}" for n, r in rejected) or "none"
+        return CalibrationError(f"{msg}: {len(used_names)} usable view(s) ({', '.join(used_names) or 'none'}), "
+                                f"need at least {min_views}. Rejected: {rej}")
+
+    if not used_names:
+        raise too_few(f"no {nx}x{ny} chessboard found in any of {len(names)} image(s)")
+    if len(used_names) < min_views:
+        raise too_few("too few views for calibration")
+
+    rms, k, d, rvecs, tvecs, per_view = _calibrate(obj, used_pts, size, flags)
+    logger.info("calibration on %d views: RMS %.4f px", len(used_names), rms)
+    if reject_outliers:
+        med = float(np.median(per_view))
+        bad = [i for i, e in enumerate(per_view) if e > outlier_factor * med and e > outlier_min_px]
+        if bad and len(used_names) - len(bad) >= min_views:
+            for i in bad:
+                rejected.append((used_names[i], f"outlier: per-view RMS {per_view[i]:.3f} px > "
+                                 f"{outlier_factor:g} x median {med:.3f} px"))
+                logger.info("rejecting outlier view %s (%.3f px)", used_names[i], per_view[i])
+            keep = [i for i in range(len(used_names)) if i not in bad]
+            used_names = [used_names[i] for i in keep]
+            used_pts = [used_pts[i] for i in keep]
+            rms, k, d, rvecs, tvecs, per_view = _calibrate(obj, used_pts, size, flags)
+            logger.info("recalibrated on %d views: RMS %.4f px", len(used_names), rms)
+    return CameraCalibration(
+        camera_matrix=k, dist_coeffs=d, image_size_px=size, rms_error_px=rms,
+        per_view_errors_px=per_view, used_views=tuple(used_names), rejected_views=tuple(rejected),
+        pattern_size=ps, square_size_m=square_size_m,
+        rvecs=np.array([np.ravel(r) for r in rvecs]), tvecs=np.array([np.ravel(t) for t in tvecs]),
+        image_points_px=tuple(used_pts),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# undistortion
+
+
+def _km_dist(calibration: CameraCalibration | CameraModel) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(calibration, CameraCalibration):
+        return np.array(calibration.camera_matrix), np.array(calibration.dist_coeffs)
+    if isinstance(calibration, CameraModel):
+        return calibration.camera_matrix, calibration.dist_coeffs
+    raise TypeError(f"calibration must be a CameraCalibration or CameraModel, got {type(calibration).__name__}")
+
+
+def undistort(image: np.ndarray, calibration: CameraCalibration | CameraModel) -> np.ndarray:
+    """Remove lens distortion from an image, keeping the same camera matrix.
+
+    Parameters
+    ----------
+    image : ndarray
+        Grey or colour image of the calibrated size.
+    calibration : CameraCalibration or CameraModel
+
+    Returns
+    -------
+    ndarray
+        The image an ideal pinhole camera with the same ``K`` would see (bilinear resampling).
+    """
+    k, d = _km_dist(calibration)
+    img = np.asarray(image)
+    return cv2.undistort(img, k, d, None, k)
+
+
+def undistort_points(points_px: np.ndarray, calibration: CameraCalibration | CameraModel) -> np.ndarray:
+    """Map distorted pixel coordinates to ideal (undistorted) pixel coordinates.
+
+    Parameters
+    ----------
+    points_px : (N, 2) array_like
+        Pixel coordinates in the raw image, px.
+    calibration : CameraCalibration or CameraModel
+
+    Returns
+    -------
+    (N, 2) ndarray
+        Ideal pinhole pixel coordinates under the same camera matrix, px.
+    """
+    k, d = _km_dist(calibration)
+    pts = np.asarray(points_px, dtype=np.float64)
+    if pts.ndim == 1 and pts.shape[0] == 2:
+        pts = pts[None]
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"points_px must have shape (N, 2), got {np.shape(points_px)}")
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+    out = cv2.undistortPoints(pts.reshape(-1, 1, 2), k, d, None, None, k, crit)
+    return out.reshape(-1, 2)
+
+
+def draw_chessboard(image: np.ndarray, corners_px: np.ndarray, pattern_size: tuple[int, int]) -> np.ndarray:
+    """Colour copy of ``image`` with the detected corners drawn (``cv2.drawChessboardCorners``)."""
+    img = np.asarray(image)
+    vis = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img.copy()
+    cv2.drawChessboardCorners(vis, tuple(pattern_size), np.asarray(corners_px, np.float32).reshape(-1, 1, 2), True)
+    return vis
+
+
+# --------------------------------------------------------------------------------------------
+# figures
+
+
+def plot_detected_corners(images: Sequence[np.ndarray], calibration: CameraCalibration, n_views: int = 4,
+                          titles: Sequence[str] | None = None):
+    """Figure (Fig 2.4 style): detected chessboard corners on the first ``n_views`` used views.
+
+    Parameters
+    ----------
+    images : sequence of ndarray
+        The used views, in the order of ``calibration.used_views`` (grey or colour arrays).
+    calibration : CameraCalibration
+        Must carry ``image_points_px`` (a fresh :func:`calibrate_chessboard` result).
+    n_views : int
+        Number of panels (at most the number of used views).
+    titles : sequence of str, optional
+        Panel titles (default: view names and per-view RMS).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import matplotlib.pyplot as plt
+
+    if calibration.image_points_px is None:
+        raise ValueError("calibration has no image_points_px (a loaded calibration has none; recalibrate)")
+    n = min(n_views, len(images), calibration.n_views)
+    cols = min(n, 3)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows), squeeze=False)
+    for i, ax in enumerate(axes.ravel()):
+        ax.axis("off")
+        if i >= n:
+            continue
+        vis = draw_chessboard(images[i], calibration.image_points_px[i], calibration.pattern_size)
+        ax.imshow(cv2.cvtColor(vis, cv2.COLOR_BGR2RGB))
+        name = titles[i] if titles else Path(calibration.used_views[i]).name
+        ax.set_title(f"{name}: {calibration.per_view_errors_px[i]:.3f} px", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def plot_undistortion(image: np.ndarray, calibration: CameraCalibration | CameraModel, title: str = ""):
+    """Before/after figure: raw image and :func:`undistort` output, with a straight-line grid.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.9))
+    after = undistort(image, calibration)
+    for ax, img, t in zip(axes, (image, after), ("raw (distorted)", "undistorted")):
+        ax.imshow(img, cmap="gray", vmin=0, vmax=255)
+        h, w = img.shape[:2]
+        for x in np.linspace(0, w - 1, 9):
+            ax.axvline(x, color="C1", lw=0.5, alpha=0.6)
+        for y in np.linspace(0, h - 1, 7):
+            ax.axhline(y, color="C1", lw=0.5, alpha=0.6)
+        ax.set_title(f"{title} {t}".strip(), fontsize=9)
+        ax.axis("off")
+    fig.tight_layout()
+    return fig

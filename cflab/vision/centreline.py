@@ -1,0 +1,267 @@
+"""A robust, sub-pixel shaft centreline: the segmentation the thesis asks for (future work 1).
+
+Algorithm 1 thresholds the grey frame at one fixed level, so a lighting change, a dark object
+above the shaft or noise break it. :func:`centreline_points` instead
+
+1. **normalises the local background**: the background is estimated by a grey-level closing
+   (max then min filter) of a half-resolution copy with a window wider than the shaft
+   (``background_px``), which erases dark structures narrower than the window; a pixel is dark
+   if ``grey < contrast · background``. A *ratio* test is invariant to multiplicative lighting
+   (gradients, vignetting, exposure): it works where no global threshold exists. Dark objects
+   wider than the window become background themselves;
+2. **keeps the catheter's connected component**: the largest dark 8-connected component that
+   touches the left image border (where the sheath enters), found by flood fills seeded on
+   the border; other dark objects are ignored;
+3. **coarse centreline**: the mean row of that component in each column (half resolution),
+   resampled every ``step_px`` of arc length and smoothed;
+4. **sub-pixel refinement across the local normal** (twice): the full-resolution grey levels
+   are sampled (bilinear) along the normal of the current curve at every point; on each
+   profile the two edges are located where the grey level crosses halfway between the shaft's
+   level and the background level on *that* side (linear interpolation between samples), and
+   the point moves to their midpoint. Measuring across the normal, not down the column, keeps
+   the midpoint on the axis where the shaft is steep (tip angles up to ~1 rad and beyond);
+   profiles without two clean edges (the rounded tip, occlusions) are dropped;
+5. **tip**: from the last valid centre the grey levels are sampled along the tangent; the
+   half-level crossing is the end of the rounded tip cap — the returned last point is the
+   visible tip (the cap end, one shaft radius beyond the end of the centreline proper).
+
+Assumptions: the catheter enters from the left border, its x coordinate increases from base
+to tip (tip angle below 90°), it is darker than its surroundings by ``contrast``. A dark object
+*touching* the shaft merges with its component and can bias the coarse curve there; the normal
+profiles then usually reject or re-centre those points.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import cv2
+import numpy as np
+
+from .algorithm1 import CatheterNotFoundError, as_grey
+
+__all__ = ["centreline_points", "CentrelineDebug"]
+
+log = logging.getLogger(__name__)
+
+
+class CentrelineDebug(dict):
+    """Intermediate results of :func:`centreline_points` (``debug=True``): ``mask`` (the
+    component, half resolution), ``background`` (half resolution), ``coarse_px``, ``widths_px``."""
+
+
+def _resample(pts: np.ndarray, step: float) -> np.ndarray:
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return pts[:1].copy()
+    n = max(int(np.floor(s[-1] / step)) + 1, 2)
+    q = np.linspace(0.0, (n - 1) * step, n)
+    q[-1] = min(q[-1], s[-1])
+    return np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], axis=1)
+
+
+def _smooth(pts: np.ndarray, half: int) -> np.ndarray:
+    """Moving average along the curve with shrinking windows at the ends (keeps endpoints)."""
+    n = len(pts)
+    if n < 3 or half < 1:
+        return pts
+    c = np.concatenate([np.zeros((1, 2)), np.cumsum(pts, axis=0)])
+    i = np.arange(n)
+    h = np.minimum(np.minimum(i, n - 1 - i), half)
+    return (c[i + h + 1] - c[i - h]) / (2 * h + 1)[:, None]
+
+
+def _tangents(pts: np.ndarray, half: int) -> np.ndarray:
+    sm = _smooth(pts, half)
+    t = np.gradient(sm, axis=0)
+    nrm = np.hypot(t[:, 0], t[:, 1])
+    nrm[nrm == 0] = 1.0
+    return t / nrm[:, None]
+
+
+def _sample(grey: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear grey levels at float pixel positions (same shape as x), float32."""
+    shape = x.shape
+    mx = x.reshape(1, -1).astype(np.float32)
+    my = y.reshape(1, -1).astype(np.float32)
+    out = cv2.remap(grey, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(shape).astype(np.float32)
+
+
+def _edges(v: np.ndarray, s: np.ndarray, centre_half: int, outer: int, contrast: float):
+    """Sub-pixel edge offsets of the dark run in each profile row of ``v``.
+
+    Returns (lo, hi, ok): offsets (same units as ``s``) of the two half-level crossings.
+    """
+    k, m = v.shape
+    mid = m // 2
+    seg = v[:, mid - centre_half: mid + centre_half + 1]
+    imin = np.argmin(seg, axis=1) + mid - centre_half
+    rows = np.arange(k)
+    inside = v[rows, imin]
+    out_lo = np.median(v[:, :outer], axis=1)
+    out_hi = np.median(v[:, m - outer:], axis=1)
+    hl_lo = 0.5 * (inside + out_lo)
+    hl_hi = 0.5 * (inside + out_hi)
+    idx = np.arange(m)[None, :]
+    # lower side: last sample left of the minimum that is >= the half level
+    above_lo = (v >= hl_lo[:, None]) & (idx < imin[:, None])
+    has_lo = above_lo.any(axis=1)
+    i_lo = m - 1 - np.argmax(above_lo[:, ::-1], axis=1)  # last True
+    i_lo = np.clip(i_lo, 0, m - 2)
+    a, b = v[rows, i_lo], v[rows, i_lo + 1]
+    f_lo = np.clip((a - hl_lo) / np.where(a - b == 0, 1, a - b), 0, 1)
+    ds = s[1] - s[0]
+    lo = s[i_lo] + f_lo * ds
+    # upper side: first sample right of the minimum that is >= the half level
+    above_hi = (v >= hl_hi[:, None]) & (idx > imin[:, None])
+    has_hi = above_hi.any(axis=1)
+    i_hi = np.clip(np.argmax(above_hi, axis=1), 1, m - 1)
+    a, b = v[rows, i_hi - 1], v[rows, i_hi]
+    f_hi = np.clip((hl_hi - a) / np.where(b - a == 0, 1, b - a), 0, 1)
+    hi = s[i_hi - 1] + f_hi * ds
+    dark_enough = inside < contrast * np.minimum(out_lo, out_hi)
+    ok = has_lo & has_hi & dark_enough
+    return lo, hi, ok
+
+
+def centreline_points(image: np.ndarray, *, step_px: float = 3.0, contrast: float = 0.6,
+                      background_px: int = 31, profile_half_px: float = 12.0,
+                      min_width_px: float = 4.0, max_width_px: float = 20.0,
+                      refine_iterations: int = 2, debug: bool = False):
+    """Sub-pixel centreline of the catheter (sheath and shaft), base (left border) to tip.
+
+    Parameters
+    ----------
+    image : ndarray of uint8
+        Grey ``(H, W)`` or BGR ``(H, W, 3)`` frame.
+    step_px : float
+        Arc-length spacing of the returned points, px.
+    contrast : float
+        A pixel is dark if ``grey < contrast · local background`` (dimensionless, 0–1). The
+        twin's shaft/background ratio is ≈ 0.18, sheath ≈ 0.32, holder ≈ 0.8.
+    background_px : int
+        Window of the background closing, px (full resolution); must exceed the catheter's
+        width in pixels (7 Fr ≈ 10 px, sheath ≈ 13 px on the twin) and be smaller than dark
+        distractors that should vanish into the background.
+    profile_half_px : float
+        Half-length of the normal profiles, px (larger than the catheter's half-width + 4).
+    min_width_px, max_width_px : float
+        Accepted range of the measured width across the normal, px.
+    refine_iterations : int
+        Normal-profile refinements (≥ 1).
+    debug : bool
+        Also return a :class:`CentrelineDebug` of intermediate results.
+
+    Returns
+    -------
+    points : (k, 2) ndarray of float
+        (x, y) px (x right, y down), from the left border to the tip; the last point is the
+        end of the tip cap (the visible tip).
+    debug : CentrelineDebug
+        Only with ``debug=True``.
+
+    Raises
+    ------
+    CatheterNotFoundError
+        No dark component touches the left border, or it is too short to trace.
+    ValueError
+        Wrong image dtype/shape or parameters.
+    """
+    for name, val, lo in (("step_px", step_px, 0.25), ("profile_half_px", profile_half_px, 3.0),
+                          ("min_width_px", min_width_px, 0.0)):
+        if not np.isfinite(val) or val < lo:
+            raise ValueError(f"{name} must be >= {lo}, got {val!r}")
+    if not 0 < contrast < 1:
+        raise ValueError(f"contrast must be in (0, 1), got {contrast!r}")
+    if not max_width_px > min_width_px:
+        raise ValueError(f"max_width_px must exceed min_width_px, got {max_width_px!r}")
+    if int(background_px) < 5:
+        raise ValueError(f"background_px must be >= 5, got {background_px!r}")
+    if int(refine_iterations) < 1:
+        raise ValueError(f"refine_iterations must be >= 1, got {refine_iterations!r}")
+    grey = as_grey(image)
+    h, w = grey.shape
+    # 1. background (half resolution) and dark mask by a ratio test
+    small = cv2.resize(grey, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    kw = max(3, (int(background_px) // 2) | 1)
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (kw, kw))
+    bg = cv2.morphologyEx(small, cv2.MORPH_CLOSE, kernel)
+    thr = cv2.convertScaleAbs(bg, alpha=float(contrast))
+    mask = cv2.compare(small, thr, cv2.CMP_LT)
+    # 2. the component entering from the left border
+    # (flood fill from each dark run of column 0: cost proportional to the filled area)
+    col0 = mask[:, 0] > 0
+    starts = np.flatnonzero(col0 & ~np.concatenate([[False], col0[:-1]]))
+    if len(starts) == 0:
+        raise CatheterNotFoundError(
+            f"no dark object (grey < {contrast:g} x local background) enters the {w}x{h} frame "
+            "from the left border")
+    fill = np.zeros((mask.shape[0] + 2, mask.shape[1] + 2), np.uint8)
+    best = None
+    for k, y in enumerate(starts[:254].tolist(), start=1):
+        area, _, _, rect = cv2.floodFill(mask, fill, (0, y), 0,
+                                         flags=8 | cv2.FLOODFILL_MASK_ONLY | (k << 8))
+        if best is None or area > best[0]:
+            best = (area, k, rect)
+    _, lab, (x0, y0, bw, bh) = best
+    comp = fill[1 + y0:1 + y0 + bh, 1 + x0:1 + x0 + bw] == lab
+    # 3. coarse centre per column (half resolution -> full resolution)
+    count = comp.sum(axis=0)
+    ysum = (comp * np.arange(bh)[:, None]).sum(axis=0)
+    good = count > 0
+    cx = (np.flatnonzero(good) + x0 + 0.5) * 2 - 0.5
+    cy = (ysum[good] / count[good] + y0 + 0.5) * 2 - 0.5
+    coarse = np.stack([cx, cy], axis=1)
+    if len(coarse) < 3:
+        raise CatheterNotFoundError(f"the dark object at the left border is only {len(coarse)} "
+                                    "columns long; no catheter to trace")
+    pts = _resample(_smooth(coarse, 2), float(step_px))
+    ds = 0.5
+    s = np.arange(-profile_half_px, profile_half_px + ds / 2, ds)
+    centre_half = int(round(min(6.0, profile_half_px / 2) / ds))
+    outer = max(3, int(round(2.0 / ds)))
+    smooth_half = max(1, int(round(6.0 / step_px)))
+    widths = np.zeros(0)
+    for it in range(int(refine_iterations)):
+        t = _tangents(pts, smooth_half)
+        n = np.stack([-t[:, 1], t[:, 0]], axis=1)
+        px = pts[:, :1] + s[None, :] * n[:, :1]
+        py = pts[:, 1:] + s[None, :] * n[:, 1:]
+        v = _sample(grey, px, py)
+        lo, hi, ok = _edges(v, s, centre_half, outer, contrast)
+        widths = hi - lo
+        ok &= (widths >= min_width_px) & (widths <= max_width_px)
+        if ok.sum() < 2:
+            raise CatheterNotFoundError("no cross-section of the catheter has two clean edges")
+        # keep the points up to the last valid profile (the tip region) and drop invalid ones
+        last = int(np.flatnonzero(ok)[-1])
+        keep = ok.copy()
+        keep[last + 1:] = False
+        pts = pts[keep] + (0.5 * (lo + hi))[keep, None] * n[keep]
+        widths = widths[keep]
+        if it < int(refine_iterations) - 1:
+            pts = _resample(pts, float(step_px))
+    # 5. tip: half-level crossing along the tangent from the last centre
+    t_end = _tangents(pts, smooth_half)[-1]
+    sa = np.arange(0.0, 3.0 * profile_half_px, ds)
+    va = _sample(grey, pts[-1, 0] + sa * t_end[0], pts[-1, 1] + sa * t_end[1])
+    inside = float(np.min(va[: max(2, int(2.0 / ds))]))
+    outside = float(np.median(va[-outer:]))
+    hl = 0.5 * (inside + outside)
+    above = np.flatnonzero(va >= hl)
+    if len(above) and above[0] > 0:
+        i = int(above[0])
+        a, b = va[i - 1], va[i]
+        f = (hl - a) / (b - a) if b != a else 0.0
+        s_tip = sa[i - 1] + f * ds
+    else:
+        s_tip = 0.0
+    tip = pts[-1] + s_tip * t_end
+    out = np.vstack([pts, tip[None, :]])
+    if debug:
+        comp_full = np.where(fill[1:-1, 1:-1] == lab, 255, 0).astype(np.uint8)
+        return out, CentrelineDebug(mask=comp_full, background=bg, coarse_px=coarse,
+                                    widths_px=widths)
+    return out
