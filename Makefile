@@ -9,7 +9,10 @@ export TF_CPP_MIN_LOG_LEVEL := 2
 export TF_ENABLE_ONEDNN_OPTS := 0
 export MPLBACKEND := Agg
 
-.PHONY: all venv test reproduce bench clean distclean help
+# Debian packages the firmware tests need (compile the sketch, run it in simavr).
+APT_PACKAGES := gcc-avr avr-libc arduino-core-avr arduino-mk libsimavr-dev
+
+.PHONY: all venv firmware-deps test reproduce bench clean distclean help
 
 help:
 	@echo "make reproduce  - run every notebook on the digital twin, figures + figures/REPORT.md"
@@ -29,7 +32,20 @@ $(STAMP): environment.txt pyproject.toml
 
 venv: $(STAMP)
 
-test: $(STAMP)
+# Installs the firmware toolchain with apt when it is missing and we are root (as in CI);
+# otherwise says what to install (the firmware tests then skip, except under CI=true).
+firmware-deps:
+	@if [ -e /usr/share/arduino/Arduino.mk ] && [ -e /usr/include/simavr/sim_avr.h ] \
+	    && command -v avr-gcc >/dev/null; then \
+	  echo "firmware tools present"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "installing firmware tools: $(APT_PACKAGES)"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(APT_PACKAGES); \
+	else \
+	  echo "firmware tools missing: run 'sudo apt-get install -y $(APT_PACKAGES)' (firmware tests will skip)"; \
+	fi
+
+test: $(STAMP) firmware-deps
 	$(PY) -m pytest
 
 reproduce: $(STAMP)

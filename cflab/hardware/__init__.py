@@ -1,0 +1,1 @@
+"""Bench hardware: the cflab UNO firmware, its serial driver and a pure-Python emulated board."""

@@ -1,0 +1,533 @@
+"""Host driver for the cflab UNO firmware over a serial port (pyserial).
+
+:class:`SerialLink` owns the port and does every request/response exchange of the protocol in
+``firmware/PROTOCOL.md``: sequence numbers, CRC-8 checks, per-attempt timeouts, bounded retries
+that re-send the *same* sequence number (the firmware answers a duplicate from its reply cache
+and never executes it twice), and a ``HELLO`` handshake that checks the protocol version and
+then sends the stage configuration. Its views implement the :mod:`cflab.devices` protocols:
+
+* :class:`SerialStage` — :class:`cflab.devices.Stage` (micro-steps, limits from
+  :class:`cflab.config.StageConfig`);
+* :class:`SerialMotor` — :class:`cflab.devices.InsertionMotor` (signed PWM, clamped; while the
+  duty is non-zero a keep-alive ``PING`` feeds the firmware's watchdog);
+* :class:`SerialHeartbeat` — :class:`cflab.devices.Heartbeat`.
+
+Every exchange is logged at DEBUG level by :meth:`SerialLink.request` (logger
+``cflab.hardware.serial_link``); nothing is printed.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import operator
+import random
+import threading
+import time
+from dataclasses import dataclass
+
+import serial
+
+from ..config import StageConfig
+from ..devices import DeviceError, LinkLostError, TravelLimitError
+from . import protocol as P
+from .protocol import ErrorCode, Reply
+
+__all__ = [
+    "SerialLinkConfig",
+    "SerialLink",
+    "SerialStage",
+    "SerialMotor",
+    "SerialHeartbeat",
+    "DeviceErrorCode",
+    "DeviceTravelLimitError",
+    "ProtocolVersionError",
+    "stage_limits_steps",
+]
+
+log = logging.getLogger(__name__)
+
+#: Error codes that mean "the request was corrupted on the way": retried, never raised as such.
+_TRANSPORT_CODES = (ErrorCode.CRC, ErrorCode.SYNTAX, ErrorCode.OVERFLOW)
+
+
+class DeviceErrorCode(DeviceError):
+    """The firmware answered a request with a coded error.
+
+    Attributes
+    ----------
+    code : ErrorCode or int
+        The firmware's error code.
+    seq : int
+        Sequence number of the request.
+    command : str
+        The request line's command and arguments.
+    """
+
+    def __init__(self, code: int, seq: int, command: str) -> None:
+        name = code.name if isinstance(code, ErrorCode) else "?"
+        super().__init__(f"firmware refused {command!r} (seq {seq}): error {int(code)} {name}")
+        self.code = code
+        self.seq = seq
+        self.command = command
+
+
+class DeviceTravelLimitError(DeviceErrorCode, TravelLimitError):
+    """The firmware refused a move that would leave its travel limits (``LIMIT``); nothing moved."""
+
+
+class ProtocolVersionError(DeviceError):
+    """The board does not speak this driver's protocol version (or is not a cflab board)."""
+
+
+def _check(cond: bool, name: str, msg: str, value) -> None:
+    if not cond:
+        raise ValueError(f"{name} {msg}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class SerialLinkConfig:
+    """Serial-link settings.
+
+    Parameters
+    ----------
+    port : str
+        Serial device (``/dev/ttyACM0``, a pty path, or any pyserial URL).
+    baudrate : int
+        Bits per second; the firmware uses 115200.
+    timeout_s : float
+        Time to wait for a reply per attempt, in seconds, beyond a move's expected duration.
+    retries : int
+        Re-sends (same sequence number) after a timeout or a corrupted exchange.
+    watchdog_ms : int
+        Motor watchdog time sent to the firmware, in milliseconds (50…10000).
+    connect_timeout_s : float
+        How long the handshake keeps trying ``HELLO`` (an UNO resets when its port is opened and
+        its bootloader needs ~1.5 s), in seconds.
+    keepalive : bool
+        Send ``PING`` every ``watchdog_ms / 3`` while the motor duty is non-zero.
+    heartbeat_step_m : float
+        Surface travel of one heartbeat micro-step, in metres.
+    """
+
+    port: str
+    baudrate: int = 115200
+    timeout_s: float = 0.5
+    retries: int = 3
+    watchdog_ms: int = 300
+    connect_timeout_s: float = 3.0
+    keepalive: bool = True
+    heartbeat_step_m: float = 0.008 / 1600
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.port, str) and bool(self.port), "serial.port",
+               "must be a non-empty string", self.port)
+        _check(isinstance(self.baudrate, int) and not isinstance(self.baudrate, bool)
+               and self.baudrate > 0, "serial.baudrate", "must be a positive integer", self.baudrate)
+        for name in ("timeout_s", "connect_timeout_s", "heartbeat_step_m"):
+            v = getattr(self, name)
+            _check(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                   and v > 0, f"serial.{name}", "must be a finite number > 0", v)
+        _check(isinstance(self.retries, int) and not isinstance(self.retries, bool)
+               and 0 <= self.retries <= 20, "serial.retries", "must be an integer in [0, 20]",
+               self.retries)
+        _check(isinstance(self.watchdog_ms, int) and not isinstance(self.watchdog_ms, bool)
+               and P.WATCHDOG_MIN_MS <= self.watchdog_ms <= P.WATCHDOG_MAX_MS, "serial.watchdog_ms",
+               f"must be an integer in [{P.WATCHDOG_MIN_MS}, {P.WATCHDOG_MAX_MS}]", self.watchdog_ms)
+        _check(isinstance(self.keepalive, bool), "serial.keepalive", "must be true or false",
+               self.keepalive)
+
+
+def stage_limits_steps(stage: StageConfig) -> tuple[int, int]:
+    """Travel limits of ``stage`` in whole micro-steps, rounded inward: ``(min_steps, max_steps)``."""
+    lo = math.ceil(stage.min_m / stage.step_m - 1e-9)
+    hi = math.floor(stage.max_m / stage.step_m + 1e-9)
+    return lo, hi
+
+
+class SerialLink:
+    """The serial port to a cflab UNO and the request/response machinery.
+
+    Parameters
+    ----------
+    config : SerialLinkConfig
+    stage : StageConfig
+        Stage geometry, limits, step rate and settle delay (sent to the firmware by ``CFG``).
+    open : bool
+        Open the port and run the handshake now.
+
+    Attributes
+    ----------
+    stage, motor, heartbeat : SerialStage, SerialMotor, SerialHeartbeat
+        Device views implementing the :mod:`cflab.devices` protocols.
+    hello : tuple of int
+        The board's ``HELLO`` answer: ``(version, position, min, max, rate_hz, settle_ms,
+        watchdog_ms)`` before the configuration was sent.
+    """
+
+    def __init__(self, config: SerialLinkConfig, stage: StageConfig | None = None, *,
+                 open: bool = True) -> None:
+        self.config = config
+        self.stage_config = stage or StageConfig()
+        self.limits_steps = stage_limits_steps(self.stage_config)
+        self._lock = threading.RLock()
+        self._ser: serial.Serial | None = None
+        self._rx = bytearray()
+        self._seq = random.randint(1, P.SEQ_MAX)
+        self._position = 0
+        self._last_exchange = time.monotonic()
+        self._keepalive_stop = threading.Event()
+        self._keepalive_thread: threading.Thread | None = None
+        self.hello: tuple[int, ...] = ()
+        self.stage = SerialStage(self)
+        self.motor = SerialMotor(self)
+        self.heartbeat = SerialHeartbeat(self, config.heartbeat_step_m)
+        if open:
+            self.open()
+
+    # ------------------------------------------------------------------ port
+    def open(self) -> None:
+        """Open the port, run the handshake and send the configuration."""
+        try:
+            self._ser = serial.serial_for_url(self.config.port, baudrate=self.config.baudrate,
+                                              timeout=self.config.timeout_s, write_timeout=2.0)
+        except (serial.SerialException, OSError) as exc:
+            raise LinkLostError(f"cannot open {self.config.port}: {exc}") from exc
+        try:
+            self.handshake()
+        except BaseException:
+            self._close_port()
+            raise
+
+    def handshake(self) -> None:
+        """``HELLO`` until answered (up to ``connect_timeout_s``), check the version, send ``CFG``.
+
+        Raises
+        ------
+        ProtocolVersionError
+            The board is not a cflab board or speaks another protocol version.
+        LinkLostError
+            No answer within ``connect_timeout_s``.
+        """
+        deadline = time.monotonic() + self.config.connect_timeout_s
+        self._ser.reset_input_buffer()
+        self._rx.clear()
+        while True:
+            try:
+                rep = self.request("HELLO", retries=0,
+                                   timeout_s=min(self.config.timeout_s,
+                                                 max(0.05, deadline - time.monotonic())))
+                break
+            except LinkLostError:
+                if time.monotonic() >= deadline:
+                    raise LinkLostError(f"{self.config.port}: no answer to HELLO within "
+                                        f"{self.config.connect_timeout_s} s") from None
+        if len(rep.values) != 8 or rep.values[0] != "CFLAB":
+            raise ProtocolVersionError(f"{self.config.port}: not a cflab board (HELLO -> {rep.values})")
+        try:
+            fields = tuple(int(v) for v in rep.values[1:])
+        except ValueError:
+            raise ProtocolVersionError(f"{self.config.port}: malformed HELLO reply {rep.values}") from None
+        if fields[0] != P.PROTOCOL_VERSION:
+            raise ProtocolVersionError(f"{self.config.port}: board speaks protocol version "
+                                       f"{fields[0]}, this driver {P.PROTOCOL_VERSION}")
+        self.hello = fields
+        self._position = fields[1]
+        sc = self.stage_config
+        self.request("CFG", *self.limits_steps, max(1, round(sc.step_rate_hz)),
+                     round(sc.settle_s * 1000), self.config.watchdog_ms)
+        log.info("%s: cflab board protocol %d, stage at %d micro-steps", self.config.port,
+                 fields[0], self._position)
+
+    def close(self) -> None:
+        """Stop the motor (best effort), stop the keep-alive and close the port."""
+        self._stop_keepalive()
+        if self._ser is not None and self.motor.pwm:
+            try:
+                self.motor.stop()
+            except DeviceError as exc:
+                log.warning("%s: could not stop the motor on close: %s", self.config.port, exc)
+        self._close_port()
+
+    def _close_port(self) -> None:
+        if self._ser is not None:
+            try:
+                self._ser.close()
+            finally:
+                self._ser = None
+
+    def __enter__(self) -> "SerialLink":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def position_steps(self) -> int:
+        """Stage position in micro-steps, as last reported by the firmware."""
+        return self._position
+
+    # ------------------------------------------------------------------ exchanges
+    def _next_seq(self) -> int:
+        self._seq = self._seq % P.SEQ_MAX + 1
+        return self._seq
+
+    def _readline(self, deadline: float) -> bytes | None:
+        """Next line from the port (with ``'\\n'``), or ``None`` at ``deadline``."""
+        while True:
+            i = self._rx.find(b"\n")
+            if i >= 0:
+                line = bytes(self._rx[:i + 1])
+                del self._rx[:i + 1]
+                return line
+            if len(self._rx) > 4 * P.LINE_MAX:  # garbage without newlines: drop it
+                log.debug("%s: dropping %d bytes without a newline", self.config.port, len(self._rx))
+                self._rx.clear()
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            self._ser.timeout = remaining
+            chunk = self._ser.read(max(1, self._ser.in_waiting))
+            if chunk:
+                self._rx += chunk
+
+    def request(self, cmd: str, *args: int, timeout_s: float | None = None,
+                retries: int | None = None) -> Reply:
+        """Send ``cmd args`` and return its ``OK`` reply.
+
+        Each attempt waits ``timeout_s`` for a reply carrying the request's sequence number;
+        replies to other sequence numbers (stale answers to an earlier timed-out attempt) and
+        corrupted lines are discarded. A timeout, a corrupted reply or a transport error code
+        (``CRC``, ``SYNTAX``, ``OVERFLOW``) re-sends the identical line, up to ``retries`` times.
+
+        Parameters
+        ----------
+        cmd : str
+            Command word (see :data:`cflab.hardware.protocol.COMMAND_ARITY`).
+        *args : int
+            Its integer arguments.
+        timeout_s : float, optional
+            Per-attempt reply timeout in seconds (default ``config.timeout_s``).
+        retries : int, optional
+            Re-sends allowed (default ``config.retries``).
+
+        Returns
+        -------
+        Reply
+
+        Raises
+        ------
+        DeviceErrorCode
+            The firmware answered with another error code (``DeviceTravelLimitError`` for
+            ``LIMIT``).
+        LinkLostError
+            No valid reply after all attempts, or the port failed.
+        """
+        timeout_s = self.config.timeout_s if timeout_s is None else timeout_s
+        retries = self.config.retries if retries is None else retries
+        with self._lock:
+            if self._ser is None:
+                raise LinkLostError(f"{self.config.port}: the link is closed")
+            seq = self._next_seq()
+            line = P.encode_request(seq, cmd, *args)
+            text = line[:-1].decode("ascii")
+            t0 = time.perf_counter()
+            reuse = False
+            why = "no reply"
+            attempt = 0
+            while attempt <= retries:
+                try:
+                    self._ser.write(line)
+                    self._ser.flush()
+                    deadline = time.monotonic() + timeout_s
+                    while True:
+                        raw = self._readline(deadline)
+                        if raw is None:
+                            why = f"no reply within {timeout_s:.3g} s"
+                            break
+                        try:
+                            rep = P.parse_reply(raw)
+                        except P.ReplyParseError as exc:
+                            log.debug("%s: discarding corrupted line %r (%s)", self.config.port,
+                                      raw, exc)
+                            why = "corrupted reply"
+                            break  # most likely our reply: ask again
+                        if rep.seq != seq:
+                            if rep.seq == 0 and not rep.ok:
+                                why = f"board could not read the request ({rep.code!r})"
+                                break
+                            log.debug("%s: discarding reply for seq %d while waiting for %d: %r",
+                                      self.config.port, rep.seq, seq, raw)
+                            continue
+                        if rep.ok:
+                            self._last_exchange = time.monotonic()
+                            log.debug("%s: %s -> %s (attempt %d, %.1f ms)", self.config.port,
+                                      text, raw[:-1].decode("ascii", "replace"), attempt + 1,
+                                      1e3 * (time.perf_counter() - t0))
+                            return rep
+                        if rep.code in _TRANSPORT_CODES:
+                            why = f"board reports {ErrorCode(rep.code).name}"
+                            break
+                        if rep.code == ErrorCode.SEQ and not reuse:
+                            # the board's last sequence number collides with ours: take a new one
+                            reuse = True
+                            seq = self._next_seq()
+                            line = P.encode_request(seq, cmd, *args)
+                            text = line[:-1].decode("ascii")
+                            log.debug("%s: sequence collision, re-numbered as %s",
+                                      self.config.port, text)
+                            why = "sequence collision"
+                            break
+                        log.debug("%s: %s -> %s", self.config.port, text,
+                                  raw[:-1].decode("ascii", "replace"))
+                        cls = DeviceTravelLimitError if rep.code == ErrorCode.LIMIT else DeviceErrorCode
+                        raise cls(rep.code, seq, text)
+                except (serial.SerialException, OSError) as exc:
+                    log.debug("%s: %s failed: %s", self.config.port, text, exc)
+                    raise LinkLostError(f"{self.config.port}: {exc}") from exc
+                attempt += 1
+                log.debug("%s: %s: %s (attempt %d of %d)", self.config.port, text, why, attempt,
+                          retries + 1)
+            raise LinkLostError(f"{self.config.port}: {text}: {why} after {retries + 1} attempt(s)")
+
+    def ping(self) -> tuple[int, int, int]:
+        """``PING``: ``(position_steps, pwm, flags)``; flags bit 0 moving, 1 heartbeat, 2 watchdog tripped."""
+        pos, pwm, flags = self.request("PING").ints()
+        self._position = pos
+        return pos, pwm, flags
+
+    # ------------------------------------------------------------------ keep-alive
+    def _start_keepalive(self) -> None:
+        if not self.config.keepalive or (self._keepalive_thread and self._keepalive_thread.is_alive()):
+            return
+        self._keepalive_stop.clear()
+        self._keepalive_thread = threading.Thread(target=self._keepalive, name="cflab-keepalive",
+                                                  daemon=True)
+        self._keepalive_thread.start()
+
+    def _stop_keepalive(self) -> None:
+        self._keepalive_stop.set()
+        t = self._keepalive_thread
+        if t is not None and t is not threading.current_thread():
+            t.join(timeout=2.0)
+        self._keepalive_thread = None
+
+    def _keepalive(self) -> None:
+        period_s = self.config.watchdog_ms / 3000.0
+        while not self._keepalive_stop.wait(period_s / 2):
+            if time.monotonic() - self._last_exchange < period_s:
+                continue
+            try:
+                self.request("PING", timeout_s=period_s)
+            except DeviceError as exc:
+                log.warning("%s: keep-alive failed: %s", self.config.port, exc)
+                return
+
+
+class SerialStage:
+    """The stage stepper as a :class:`cflab.devices.Stage` (micro-steps, SI limits)."""
+
+    def __init__(self, link: SerialLink) -> None:
+        self._link = link
+
+    @property
+    def position_steps(self) -> int:
+        """Current position in micro-steps, as acknowledged by the firmware."""
+        return self._link.position_steps
+
+    @property
+    def step_m(self) -> float:
+        """Travel of one micro-step in metres (``lead_m / microsteps_per_rev``)."""
+        return self._link.stage_config.step_m
+
+    @property
+    def limits_m(self) -> tuple[float, float]:
+        """(min_m, max_m) travel limits of the configuration."""
+        return self._link.stage_config.min_m, self._link.stage_config.max_m
+
+    def move_steps(self, n: int) -> None:
+        """Move by ``n`` micro-steps; return after the firmware acknowledged the settled move.
+
+        Raises
+        ------
+        TravelLimitError
+            The target leaves the limits (checked here and again by the firmware); nothing moves.
+        """
+        if isinstance(n, bool):
+            raise TypeError(f"move_steps needs an integer, got {n!r}")
+        n = operator.index(n)
+        lo, hi = self._link.limits_steps
+        target = self.position_steps + n
+        if not lo <= target <= hi:
+            raise TravelLimitError(
+                f"move of {n} micro-steps to {target} ({target * self.step_m * 1e3:.3f} mm) "
+                f"leaves the travel limits [{lo}, {hi}] micro-steps")
+        sc = self._link.stage_config
+        expected_s = abs(n) / sc.step_rate_hz + sc.settle_s
+        rep = self._link.request("MOVE", n, timeout_s=self._link.config.timeout_s + expected_s)
+        self._link._position = rep.ints()[0]
+
+
+class SerialMotor:
+    """The insertion motor's H-bridge as a :class:`cflab.devices.InsertionMotor`.
+
+    The firmware's watchdog zeroes the duty when no valid command arrived for ``watchdog_ms``;
+    while the duty is non-zero the link sends keep-alive ``PING`` requests (unless
+    ``SerialLinkConfig.keepalive`` is false). A stage move longer than the watchdog time blocks
+    the keep-alive, so the motor stops during it.
+    """
+
+    def __init__(self, link: SerialLink) -> None:
+        self._link = link
+        self.pwm = 0
+
+    def set_pwm(self, pwm: int) -> None:
+        """Command a signed duty; values outside −255…255 are clamped (floats are rounded)."""
+        value = int(max(-P.PWM_MAX, min(P.PWM_MAX, round(pwm))))
+        self._link.request("PWM", value)
+        self.pwm = value
+        if value:
+            self._link._start_keepalive()
+        else:
+            self._link._stop_keepalive()
+
+    def stop(self) -> None:
+        """Duty 0 at once."""
+        self._link.request("STOP")
+        self.pwm = 0
+        self._link._stop_keepalive()
+
+
+class SerialHeartbeat:
+    """The heartbeat stepper as a :class:`cflab.devices.Heartbeat`.
+
+    Parameters
+    ----------
+    link : SerialLink
+    step_m : float
+        Surface travel of one heartbeat micro-step, in metres.
+    """
+
+    def __init__(self, link: SerialLink, step_m: float) -> None:
+        self._link = link
+        self.step_m = step_m
+
+    def start(self, amplitude_m: float, rate_hz: float) -> None:
+        """Oscillate with ``amplitude_m`` (zero-to-peak, m) at ``rate_hz`` (Hz).
+
+        Raises
+        ------
+        ValueError
+            Amplitude or rate outside what the firmware accepts (1…4000 micro-steps, 0.001…5 Hz,
+            peak speed ``2π·A·f`` ≤ 4000 micro-steps/s).
+        """
+        amp = round(amplitude_m / self.step_m)
+        rate_mHz = round(rate_hz * 1000)
+        if not P.heartbeat_ok(amp, rate_mHz):
+            raise ValueError(f"heartbeat amplitude {amplitude_m} m ({amp} micro-steps) at "
+                             f"{rate_hz} Hz is outside the firmware's range")
+        self._link.request("HB", amp, rate_mHz)
+
+    def stop(self) -> None:
+        """Stop oscillating; the firmware steps back to the rest position."""
+        self._link.request("HBSTOP")

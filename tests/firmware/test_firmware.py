@@ -1,0 +1,332 @@
+"""The real UNO firmware in simavr: pins, registers and timing seen through the bridge's event log."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+import serial
+
+from cflab.devices import TravelLimitError
+from cflab.hardware import protocol as P
+from cflab.hardware.protocol import ErrorCode
+from cflab.hardware.serial_link import (DeviceErrorCode, DeviceTravelLimitError, SerialLink,
+                                        SerialLinkConfig)
+
+from .simboard import F_CPU_HZ, PORTB, PORTD, SimBoard
+from .fuzzcases import ModelState, make_case
+
+pytestmark = pytest.mark.firmware
+
+STAGE_STEP, STAGE_DIR, MOTOR_DIR, MOTOR_PWM = 2, 3, 4, 5  # PORTD bits
+HB_STEP, HB_DIR = 0, 1  # PORTB bits
+CYCLES_PER_MS = F_CPU_HZ // 1000
+
+
+def _link(board: SimBoard, **kw) -> SerialLink:
+    kw.setdefault("timeout_s", 3.0)
+    return SerialLink(SerialLinkConfig(port=board.port, **kw))
+
+
+class RawPort:
+    """Hand-made request lines on the board's pty."""
+
+    def __init__(self, port: str) -> None:
+        self.ser = serial.Serial(port, 115200, timeout=3.0)
+
+    def send(self, data: bytes) -> None:
+        self.ser.write(data)
+        self.ser.flush()
+
+    def reply(self) -> P.Reply:
+        line = self.ser.readline()
+        assert line.endswith(b"\n"), f"no reply line (got {line!r})"
+        return P.parse_reply(line)
+
+    def until(self, seq: int) -> list[P.Reply]:
+        """Replies up to and including the one for ``seq``."""
+        out = []
+        while True:
+            r = self.reply()
+            out.append(r)
+            if r.seq == seq and r.ok:
+                return out
+
+    def close(self) -> None:
+        self.ser.close()
+
+
+def test_handshake_reports_version_and_limits(sim_board):
+    link = _link(sim_board)
+    try:
+        version, pos, lo, hi, rate, settle, wd = link.hello
+        assert version == P.PROTOCOL_VERSION
+        assert (pos, lo, hi, rate, settle, wd) == (0, -1000, 8000, 800, 50, 300)
+        assert link.ping() == (0, 0, 0)
+    finally:
+        link.close()
+
+
+def test_move_pulses_dir_and_settled_ack(sim_board):
+    link = _link(sim_board)
+    try:
+        i = sim_board.poll()
+        link.stage.move_steps(7)
+        rises = sim_board.edges(i, PORTD, STAGE_STEP)
+        assert len(rises) == 7
+        assert sim_board.level_at(len(sim_board.events), PORTD, STAGE_DIR) == 1
+        assert link.stage.position_steps == 7
+        # pulse spacing ~ 1 / 800 Hz; the ack leaves only after the settle delay (50 ms)
+        gaps_ms = [(b - a) / CYCLES_PER_MS for a, b in zip(rises, rises[1:])]
+        assert all(1.2 <= g <= 1.5 for g in gaps_ms), gaps_ms
+        ack = [e for e in sim_board.lines(i, "TX") if e.value.startswith(b"%d OK" % link._seq)]
+        assert len(ack) == 1
+        settle_ms = (ack[0].cycle - rises[-1]) / CYCLES_PER_MS
+        assert 50.0 <= settle_ms <= 53.0, settle_ms
+
+        j = sim_board.poll()
+        link.stage.move_steps(-4)
+        assert len(sim_board.edges(j, PORTD, STAGE_STEP)) == 4
+        assert sim_board.level_at(len(sim_board.events), PORTD, STAGE_DIR) == 0
+        assert link.stage.position_steps == 3 == link.ping()[0]
+    finally:
+        link.close()
+
+
+def test_pwm_sets_compare_register_and_direction(sim_board):
+    link = _link(sim_board)
+    try:
+        link.motor.set_pwm(200)
+        assert sim_board.regs["OCR0B"] == 200
+        assert sim_board.regs["TCCR0A"] & (1 << 5), "COM0B1 must connect OC0B to D5"
+        assert sim_board.duty() == 200
+        assert (sim_board.regs["PORTD"] >> MOTOR_DIR) & 1 == 1
+        link.motor.set_pwm(-100)
+        assert sim_board.duty() == 100
+        assert (sim_board.regs["PORTD"] >> MOTOR_DIR) & 1 == 0
+        link.motor.set_pwm(-400)  # clamped by the driver
+        assert sim_board.duty() == 255 and link.motor.pwm == -255
+        link.motor.stop()
+        assert sim_board.duty() == 0
+        with pytest.raises(DeviceErrorCode) as exc:
+            link.request("PWM", 256)  # the firmware's own range check
+        assert exc.value.code == ErrorCode.RANGE
+        assert sim_board.duty() == 0
+    finally:
+        link.close()
+
+
+def test_watchdog_zeroes_motor_when_host_goes_silent(sim_board):
+    link = _link(sim_board, keepalive=False)
+    try:
+        i = sim_board.poll()
+        link.motor.set_pwm(150)
+        assert sim_board.duty() == 150
+        deadline = time.monotonic() + 5.0
+        while sim_board.duty() != 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        changes = sim_board.duty_changes(i)
+        assert changes[-1][1] == 0 and [d for _, d in changes] == [150, 0]
+        rx = [e for e in sim_board.lines(i, "RX") if b" PWM 150 " in e.value]
+        silent_ms = (changes[-1][0] - rx[-1].cycle) / CYCLES_PER_MS
+        assert 300.0 <= silent_ms <= 310.0, silent_ms
+        assert link.ping()[2] & 4, "watchdog flag"
+    finally:
+        link.close()
+
+
+def test_travel_limits_refused_without_motion(sim_board):
+    link = _link(sim_board)
+    try:
+        i = sim_board.poll()
+        rx_before = len(sim_board.lines(0, "RX"))
+        with pytest.raises(TravelLimitError):
+            link.stage.move_steps(8001)  # host-side check: nothing is even sent
+        assert len(sim_board.lines(0, "RX")) == rx_before
+        with pytest.raises(DeviceTravelLimitError) as exc:
+            link.request("MOVE", -1001)  # bypass the host check: the firmware refuses
+        assert exc.value.code == ErrorCode.LIMIT and isinstance(exc.value, TravelLimitError)
+        assert sim_board.edges(i, PORTD, STAGE_STEP) == []
+        assert link.ping()[0] == 0
+    finally:
+        link.close()
+
+
+def test_duplicate_sequence_number_is_not_executed_twice(sim_board):
+    raw = RawPort(sim_board.port)
+    try:
+        i = sim_board.poll()
+        line = P.frame(b"500 MOVE 5")
+        raw.send(line)
+        first = raw.reply()
+        raw.send(line)  # a retry after the reply: answered from the cache
+        second = raw.reply()
+        assert first == second and first.ok and first.ints() == (5,)
+        # a retry while the move is still running: one reply, after it settled
+        long = P.frame(b"501 MOVE 400")
+        raw.send(long)
+        time.sleep(0.05)
+        raw.send(long)
+        r = raw.reply()
+        assert r.seq == 501 and r.ints() == (405,)
+        raw.send(P.frame(b"502 PING"))
+        assert raw.reply().seq == 502, "exactly one reply to the duplicated MOVE"
+        # same seq, different content: refused
+        raw.send(P.frame(b"502 MOVE 9"))
+        r = raw.reply()
+        assert not r.ok and r.code == ErrorCode.SEQ
+        assert len(sim_board.edges(i, PORTD, STAGE_STEP)) == 405
+    finally:
+        raw.close()
+
+
+def test_corrupted_lines_rejected_without_pin_change(sim_board):
+    link = _link(sim_board)
+    link.motor.set_pwm(100)
+    raw = RawPort(sim_board.port)
+    try:
+        link._stop_keepalive()
+        raw.send(P.frame(b"900 CFG -1000 8000 800 50 10000"))  # long watchdog for this test
+        assert raw.reply().ok
+        good = P.frame(b"901 MOVE 5")
+        cases = {
+            "bit flip": bytes([good[0] ^ 0x01]) + good[1:],
+            "bit flip in arg": good.replace(b"5 *", b"7 *"),
+            "truncated": good[:-3] + b"\n",
+            "no checksum": b"901 MOVE 5\n",
+            "garbage": bytes(range(0x80, 0xA0)) + b"\n",
+            "overlong": b"902 PWM 200" + b" 0" * 40 + b"\n",
+            "bad arg": P.frame(b"903 PWM 300"),
+        }
+        i = sim_board.poll()
+        expected = {"bit flip": ErrorCode.CRC, "bit flip in arg": ErrorCode.CRC,
+                    "truncated": ErrorCode.SYNTAX, "no checksum": ErrorCode.SYNTAX,
+                    "garbage": ErrorCode.SYNTAX, "overlong": ErrorCode.OVERFLOW,
+                    "bad arg": ErrorCode.RANGE}
+        for name, data in cases.items():
+            raw.send(data)
+            r = raw.reply()
+            assert not r.ok and r.code == expected[name], (name, r)
+        assert sim_board.since(i) and all(e.name in ("RX", "TX") for e in sim_board.since(i)), \
+            "no register or pin may change"
+        assert sim_board.duty() == 100
+    finally:
+        raw.close()
+        link._close_port()
+
+
+def test_fuzz_firmware_parser_never_actuates(sim_board):
+    """≥1000 seeded rejection cases; each answered with the model's error codes, nothing moves."""
+    raw = RawPort(sim_board.port)
+    try:
+        raw.send(P.frame(b"1 HELLO"))
+        assert raw.reply().ok
+        raw.send(P.frame(b"2 CFG -1000 8000 800 50 10000"))
+        assert raw.reply().ok
+        raw.send(P.frame(b"3 PWM 77"))
+        assert raw.reply().ok
+        st = ModelState(last_seq=3, next_seq=10)
+        rng = random.Random(20240611)
+        start = sim_board.poll()
+        n_cases = 2000
+        mismatches = []
+        for k in range(n_cases):
+            kind, case, exp = make_case(rng, st)
+            ping = st.fresh_seq()
+            raw.send(case + P.frame(b"%d PING" % ping))
+            got = raw.until(ping)
+            st.last_seq = ping
+            errs = [(r.seq, r.code) for r in got[:-1]]
+            assert all(not r.ok for r in got[:-1]), (kind, case, got)
+            if errs != exp:
+                mismatches.append((kind, case, exp, errs))
+            assert got[-1].ints() == (0, 77, 0), (kind, case, got[-1])
+        assert not mismatches, mismatches[:5]
+        changed = [e for e in sim_board.since(start) if e.name not in ("RX", "TX")]
+        assert changed == [], changed[:5]
+        assert sum(st.counts.values()) == n_cases and len(st.counts) == 8
+    finally:
+        raw.close()
+
+
+def test_heartbeat_oscillates_and_returns_to_rest(sim_board):
+    link = _link(sim_board)
+    try:
+        i = sim_board.poll()
+        link.heartbeat.start(amplitude_m=40 * link.heartbeat.step_m, rate_hz=2.0)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.2:
+            link.ping()
+            time.sleep(0.1)
+        link.heartbeat.stop()
+        time.sleep(0.2)
+        link.ping()
+        portb = 0
+        for e in sim_board.events[:i]:
+            if e.name == PORTB:
+                portb = e.value
+        pos = peak = trough = 0  # heartbeat position from DIR at each STEP rising edge
+        for e in sim_board.since(i):
+            if e.name == PORTB:
+                if (e.value >> HB_STEP) & 1 and not (portb >> HB_STEP) & 1:
+                    pos += 1 if (e.value >> HB_DIR) & 1 else -1
+                    peak, trough = max(peak, pos), min(trough, pos)
+                portb = e.value
+        assert peak == 40 and trough == -40, (peak, trough)
+        assert pos == 0, "heartbeat must come back to its rest position"
+        assert sim_board.edges(i, PORTD, STAGE_STEP) == [], "the stage must not move"
+    finally:
+        link.close()
+
+
+def test_watchdog_stops_motor_after_host_process_is_killed(sim_board, tmp_path):
+    script = textwrap.dedent(f"""
+        import sys, time
+        from cflab.hardware.serial_link import SerialLink, SerialLinkConfig
+        link = SerialLink(SerialLinkConfig(port={sim_board.port!r}, timeout_s=3.0))
+        link.motor.set_pwm(200)
+        print("READY", flush=True)
+        time.sleep(600)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "READY"
+        i = sim_board.poll()
+        time.sleep(1.0)  # the keep-alive holds the duty
+        assert sim_board.duty() == 200 and sim_board.duty_changes(i) == []
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=5)
+        deadline = time.monotonic() + 5.0
+        while sim_board.duty() != 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        changes = sim_board.duty_changes(i)
+        assert changes and changes[-1][1] == 0
+        last_rx = [e for e in sim_board.lines(i, "RX")][-1]
+        silent_ms = (changes[-1][0] - last_rx.cycle) / CYCLES_PER_MS
+        assert 300.0 <= silent_ms <= 310.0, silent_ms
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_acquisition_end_to_end_through_firmware(sim_board, tmp_path):
+    from .e2e import run_acquisition
+
+    link = _link(sim_board)
+    try:
+        i = sim_board.poll()
+        result, twin = run_acquisition(link, tmp_path / "ds", n_samples=6)
+        table = result.to_pandas()
+        assert list(table["stage_steps"]) == [3, 6, 9, 12, 15, 18]
+        assert len(sim_board.edges(i, PORTD, STAGE_STEP)) == 18
+        assert twin.stage.position_steps == 18 == link.ping()[0]
+        assert (result.path / "meta.json").exists()
+    finally:
+        link.close()
