@@ -3,6 +3,8 @@
 Commands
 --------
 acquire     run the acquisition protocol (twin or bench) into a data-set folder
+train       train a force model on a data-set folder, save a ForceEstimator folder
+evaluate    evaluate a saved ForceEstimator on every sample of a data-set folder
 reproduce   execute every notebook in order (headless) and write figures/REPORT.md
 report      rebuild figures/REPORT.md from the fragments the notebooks wrote
 version     print the cflab version
@@ -55,6 +57,60 @@ def _cmd_acquire(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .models.configs import get_config
+    from .models.workflow import train_estimator
+
+    cfg = get_config(args.config)
+    calibration = None
+    if args.calibration:
+        from .vision.calibration import CameraCalibration
+
+        calibration = CameraCalibration.load(args.calibration)
+    res = train_estimator(args.dataset, cfg, seed=args.seed, epochs=args.epochs,
+                          cache_dir=args.cache, calibration=calibration,
+                          progress=not args.no_progress)
+    res.estimator.save(args.out)
+    m = res.trained.metrics
+    sys.stdout.write(f"{cfg.name}: {res.features.X.shape[1]} features, split "
+                     f"{len(res.split.train)}/{len(res.split.val)}/{len(res.split.test)} "
+                     f"(seed {args.seed})\n")
+    sys.stdout.write(_metrics_text("test", m))
+    if res.trained.metrics_true is not None:
+        sys.stdout.write(_metrics_text("test vs twin truth", res.trained.metrics_true))
+    sys.stdout.write(f"saved {args.out}\n")
+    return 0
+
+
+def _metrics_text(label: str, m: dict) -> str:
+    return (f"{label}: MAE fx {m['mae_N']['fx']:.4f} fy {m['mae_N']['fy']:.4f} "
+            f"mean {m['mae_N']['mean']:.4f} N | MSE mean {m['mse_N2']['mean']:.3e} N^2 | "
+            f"R2 fx {m['r2']['fx']:.3f} fy {m['r2']['fy']:.3f} mean {m['r2']['mean']:.3f} | "
+            f"n={m['n_samples']}\n")
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    from .models.estimator import ForceEstimator
+    from .models.workflow import evaluate_estimator
+
+    est = ForceEstimator.load(args.model)
+    res = evaluate_estimator(est, args.dataset, progress=not args.no_progress)
+    sys.stdout.write(_metrics_text(f"{args.dataset}", res))
+    if res["n_skipped"]:
+        sys.stdout.write(f"{res['n_skipped']} frame(s) without a catheter were skipped\n")
+    if "metrics_true" in res:
+        sys.stdout.write(_metrics_text("vs twin truth", res["metrics_true"]))
+    if args.json:
+        keep = {k: res[k] for k in ("mae_N", "mse_N2", "r2", "n_samples", "n_skipped")}
+        if "metrics_true" in res:
+            keep["metrics_true"] = {k: res["metrics_true"][k] for k in ("mae_N", "mse_N2", "r2")}
+        Path(args.json).write_text(json.dumps(keep, indent=2) + "\n", encoding="utf-8")
+        sys.stdout.write(f"wrote {args.json}\n")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from .report import write_report
 
@@ -89,6 +145,25 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--overwrite", action="store_true", help="replace a different data set")
     a.add_argument("--no-progress", action="store_true", help="no progress bar")
     a.set_defaults(func=_cmd_acquire)
+
+    t = sub.add_parser("train", help="train a force model and save a ForceEstimator folder")
+    t.add_argument("--dataset", required=True, help="data-set folder (cflab layout)")
+    t.add_argument("--out", required=True, help="estimator folder to write")
+    t.add_argument("--config", type=int, default=0,
+                   help="0: chapter-4 estimator (default); 1-10: Table 3.1 rows")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--epochs", type=int, default=None, help="override the configuration's epochs")
+    t.add_argument("--calibration", default=None, help="calibration.json to undistort with")
+    t.add_argument("--cache", default=None, help="feature cache folder (default: none)")
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(func=_cmd_train)
+
+    e = sub.add_parser("evaluate", help="evaluate a ForceEstimator on a data-set folder")
+    e.add_argument("--model", required=True, help="estimator folder")
+    e.add_argument("--dataset", required=True, help="data-set folder (every sample is used)")
+    e.add_argument("--json", default=None, help="write the metrics as JSON here")
+    e.add_argument("--no-progress", action="store_true")
+    e.set_defaults(func=_cmd_evaluate)
 
     rep = sub.add_parser("report", help="rebuild figures/REPORT.md from the fragments")
     rep.add_argument("--figures", default="figures")

@@ -1,0 +1,16 @@
+"""Force models: the ANN/SVR configurations of Table 3.1, the chapter-4 estimator, ForceEstimator.
+
+TensorFlow/Keras are imported lazily (only when a network is built or trained), with their
+start-up noise silenced first (see :mod:`cflab.models._keras`).
+"""
+
+from .configs import CH4_ESTIMATOR, TABLE_3_1, ModelConfig, get_config
+from .estimators import DenseForceRegressor, make_model, make_pipeline
+from .metrics import force_metrics
+from .splits import Split, make_split
+
+__all__ = [
+    "ModelConfig", "TABLE_3_1", "CH4_ESTIMATOR", "get_config",
+    "DenseForceRegressor", "make_model", "make_pipeline",
+    "force_metrics", "Split", "make_split",
+]

@@ -1,0 +1,214 @@
+"""Force models: thesis configurations, sklearn API, numpy == Keras, split, metrics, ForceEstimator
+persistence across processes, the train/evaluate command line, the Table 3.1 runner."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+from sklearn.model_selection import GridSearchCV
+from sklearn.multioutput import MultiOutputRegressor
+from sklearn.svm import LinearSVR
+
+from cflab.models import (CH4_ESTIMATOR, TABLE_3_1, DenseForceRegressor, force_metrics,
+                          get_config, make_pipeline, make_split)
+from cflab.models.estimators import build_network
+
+N = 150
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory):
+    from cflab.acquisition import AcquisitionPlan, acquire
+    from cflab.rigs import open_rig
+
+    path = tmp_path_factory.mktemp("models") / "ds"
+    with open_rig(seed=11) as rig:
+        acquire(rig, path, AcquisitionPlan(n_samples=N, microsteps_per_sample=40), seed=11,
+                progress=False)
+    return path
+
+
+@pytest.fixture(scope="module")
+def trained(small_dataset, tmp_path_factory):
+    from cflab.models.workflow import train_estimator
+
+    res = train_estimator(small_dataset, CH4_ESTIMATOR, seed=0, epochs=60, cache_dir=None,
+                          progress=False)
+    folder = tmp_path_factory.mktemp("est") / "estimator"
+    res.estimator.save(folder)
+    return res, folder
+
+
+def test_table_configurations_as_in_thesis():
+    assert [c.no for c in TABLE_3_1] == list(range(1, 11))
+    dnn = get_config(1)
+    assert dnn.layers == (256, 256, 128, 128, 64, 64, 32, 32, 2) and dnn.skip_px == 15
+    assert [(c.skip_px, c.feature_dim) for c in TABLE_3_1[1:4]] == [(15, 36), (5, 106), (24, 22)]
+    assert get_config(5).dropout and not get_config(5).batch_norm
+    assert get_config(7).dropout and get_config(7).batch_norm
+    assert all(c.method == "SVR" for c in TABLE_3_1[7:])
+    assert all(c.batch_size == 16 and c.epochs == 200 and c.learning_rate == 1e-3 and c.loss == "mae"
+               for c in TABLE_3_1 if c.method != "SVR")
+    assert CH4_ESTIMATOR.loss == "mse" and CH4_ESTIMATOR.early_stopping and CH4_ESTIMATOR.skip_px == 10
+    assert len(CH4_ESTIMATOR.layers) == 2  # one hidden layer + outputs
+    with pytest.raises(ValueError, match="no model configuration 11"):
+        get_config(11)
+
+
+def test_network_structure_bn_before_activation_and_dropout_reading():
+    m = build_network(36, (128, 64, 2), batch_norm=True, dropout=True)
+    kinds = [type(layer).__name__ for layer in m.layers]
+    assert kinds == ["Dense", "BatchNormalization", "Activation", "Dropout",
+                     "Dense", "BatchNormalization", "Activation", "Dropout", "Dense"]
+    assert m.layers[3].rate == pytest.approx(0.9)  # keep-probability 0.1 read literally
+    m2 = build_network(36, (128, 64, 2), dropout=True, dropout_reading="drop")
+    assert [layer.rate for layer in m2.layers if type(layer).__name__ == "Dropout"] == [0.1, 0.1]
+    assert m.layers[-1].units == 2 and m.layers[-1].get_config()["activation"] == "linear"
+
+
+def _toy(n=200, d=12, seed=0):
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, d))
+    y = np.stack([0.1 * np.tanh(X[:, 0] + X[:, 1]), 0.05 * X[:, 2]], axis=1)
+    return X, y
+
+
+def test_sklearn_api_pipeline_and_gridsearch():
+    X, y = _toy()
+    est = DenseForceRegressor(layers=(16, 2), epochs=3, random_state=1)
+    assert clone(est).get_params()["layers"] == (16, 2)
+    assert est.fit(X, y) is est and est.n_features_in_ == 12 and "loss" in est.history_
+    assert est.predict(X).shape == (200, 2)
+    pipe = make_pipeline(get_config(2), epochs=2)
+    assert pipe.fit(X, y).predict(X[:5]).shape == (5, 2)
+    gs = GridSearchCV(DenseForceRegressor(layers=(8, 2), epochs=2), {"learning_rate": [1e-3, 1e-2]},
+                      cv=2, scoring="neg_mean_absolute_error")
+    gs.fit(X, y)
+    assert gs.best_params_["learning_rate"] in (1e-3, 1e-2)
+    with pytest.raises(ValueError, match="early_stopping needs validation_data"):
+        DenseForceRegressor(layers=(8, 2), epochs=1, early_stopping=True).fit(X, y)
+
+
+@pytest.mark.parametrize("bn", [False, True])
+def test_numpy_forward_equals_keras(bn):
+    X, y = _toy()
+    est = DenseForceRegressor(layers=(32, 16, 2), batch_norm=bn, dropout=True, epochs=3).fit(X, y)
+    np.testing.assert_allclose(est.predict(X), est.predict_keras(X), atol=1e-5)
+
+
+def test_svr_is_one_linear_svr_per_axis():
+    model = make_pipeline(get_config(9)).named_steps["model"]
+    assert isinstance(model, MultiOutputRegressor) and isinstance(model.estimator, LinearSVR)
+    assert model.estimator.tol == 1e-3
+    X, y = _toy()
+    model.fit(X, y)
+    assert len(model.estimators_) == 2
+
+
+def test_split_thesis_sizes_seeded_disjoint():
+    s = make_split(2000, seed=4)
+    assert (len(s.train), len(s.val), len(s.test)) == (1280, 320, 400)
+    allidx = np.concatenate([s.train, s.val, s.test])
+    assert len(np.unique(allidx)) == 2000
+    assert np.array_equal(make_split(2000, seed=4).test, s.test)
+    assert not np.array_equal(make_split(2000, seed=5).test, s.test)
+    small = make_split(100, seed=0)
+    assert (len(small.train), len(small.val), len(small.test)) == (64, 16, 20)
+
+
+def test_metrics_averaged_over_axes():
+    yt = np.array([[0.0, 0.0], [1.0, 2.0], [2.0, 4.0]])
+    yp = yt + np.array([[0.1, -0.2], [0.1, -0.2], [0.1, -0.2]])
+    m = force_metrics(yt, yp)
+    assert m["mae_N"] == pytest.approx({"fx": 0.1, "fy": 0.2, "mean": 0.15})
+    assert m["mse_N2"]["mean"] == pytest.approx((0.01 + 0.04) / 2)
+    assert m["r2"]["fx"] == pytest.approx(1 - 0.03 / 2.0)
+    assert m["n_samples"] == 3
+
+
+def test_estimator_learns_twin_forces(trained, small_dataset):
+    from cflab.dataset import load_dataset
+
+    res, _ = trained
+    fs = res.features
+    assert fs.X.shape == (N, res.estimator.n_features)
+    # well above chance on the test split, against the twin's truth
+    assert res.trained.metrics_true["r2"]["fx"] > 0.8
+    img = load_dataset(small_dataset).read_image(int(res.split.test[0]))
+    single = res.estimator.predict(img)
+    np.testing.assert_allclose(single, res.estimator.predict_features(fs.X[res.split.test[:1]])[0])
+    np.testing.assert_allclose(res.estimator.predict_features(fs.X[:20]),
+                               res.estimator.predict_keras(fs.X[:20]), atol=1e-5)
+
+
+def test_saved_estimator_reloads_identically_in_fresh_process(trained, small_dataset, tmp_path):
+    res, folder = trained
+    assert sorted(p.name for p in folder.iterdir()) == \
+        ["features.json", "meta.json", "model.keras", "scaler.json", "weights.npz"]
+    meta = json.loads((folder / "meta.json").read_text())
+    assert meta["dataset_fingerprint"] == res.features.fingerprint and meta["seed"] == 0
+    from cflab.dataset import load_dataset
+
+    ds = load_dataset(small_dataset)
+    here = res.estimator.predict_batch([ds.read_image(i) for i in range(0, N, 15)])
+    code = ("import sys, numpy as np; from cflab.models.estimator import ForceEstimator; "
+            "from cflab.dataset import load_dataset; e = ForceEstimator.load(sys.argv[1]); "
+            "ds = load_dataset(sys.argv[2]); "
+            f"p = e.predict_batch([ds.read_image(i) for i in range(0, {N}, 15)]); "
+            "np.save(sys.argv[3], p); print('tensorflow' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code, str(folder), str(small_dataset),
+                          str(tmp_path / "p.npy")], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"  # inference without TensorFlow
+    assert np.array_equal(np.load(tmp_path / "p.npy"), here)
+
+
+def test_load_errors_name_file(tmp_path):
+    from cflab.models.estimator import ForceEstimator
+
+    with pytest.raises(FileNotFoundError, match="no such estimator folder"):
+        ForceEstimator.load(tmp_path / "none")
+    (tmp_path / "bad").mkdir()
+    with pytest.raises(FileNotFoundError, match=r"weights\.npz: missing"):
+        ForceEstimator.load(tmp_path / "bad")
+
+
+def test_cli_train_and_evaluate(small_dataset, tmp_path):
+    model = tmp_path / "m"
+    r = subprocess.run([sys.executable, "-m", "cflab", "train", "--dataset", str(small_dataset),
+                        "--out", str(model), "--config", "10", "--no-progress"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "SVR linear (skip 5)" in r.stdout and "test: MAE" in r.stdout
+    js = tmp_path / "m.json"
+    r = subprocess.run([sys.executable, "-m", "cflab", "evaluate", "--model", str(model),
+                        "--dataset", str(small_dataset), "--json", str(js), "--no-progress"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(js.read_text())
+    assert set(d["mae_N"]) == {"fx", "fy", "mean"} and set(d["r2"]) == {"fx", "fy", "mean"}
+    assert set(d["mse_N2"]) == {"fx", "fy", "mean"} and d["n_samples"] == N
+    assert d["mae_N"]["mean"] == pytest.approx((d["mae_N"]["fx"] + d["mae_N"]["fy"]) / 2)
+    bad = subprocess.run([sys.executable, "-m", "cflab", "evaluate", "--model", str(tmp_path / "x"),
+                          "--dataset", str(small_dataset)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "no such estimator folder" in bad.stderr
+
+
+def test_table_runner_quick(small_dataset):
+    from cflab.features import features_from_dataset
+    from cflab.models.training import run_table_3_1
+    from cflab.models.workflow import feature_settings_for
+
+    rows = [get_config(2), get_config(9)]
+    fs = {15: features_from_dataset(small_dataset, feature_settings_for(rows[0]), cache_dir=None,
+                                    progress=False)}
+    res = run_table_3_1(fs, make_split(N, 0), configs=rows, epochs=2, n_jobs=2, progress=False)
+    df = res.to_pandas()
+    assert df["no"].tolist() == [2, 9] and df["thesis_mae_N"].tolist() == [0.021, 0.028]
+    assert np.all(np.isfinite(df[["mae_N", "mse_N2", "r2", "mae_true_N"]].to_numpy()))
+    md = res.to_markdown()
+    assert "thesis MAE (quoted)" in md and md.count("\n") == 4
