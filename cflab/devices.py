@@ -182,6 +182,12 @@ class Rig:
         The configuration the rig was opened with (recorded in data-set metadata).
     twin : object or None
         The twin's simulator, for ground truth (``None`` on hardware).
+    motor : InsertionMotor or None
+        The insertion motor (control experiments).
+    heartbeat : Heartbeat or None
+        The heartbeat simulator.
+    servos : dict
+        Named servos (e.g. ``"roll"``, ``"knob"``) of the manipulator.
     """
 
     backend: str
@@ -191,6 +197,9 @@ class Rig:
     clock: Clock
     config: Any = None
     twin: Any = None
+    motor: Any = None
+    heartbeat: Any = None
+    servos: dict = field(default_factory=dict)
     _closers: list = field(default_factory=list, repr=False)
 
     def ground_truth(self) -> dict:

@@ -22,3 +22,11 @@ def notebook_workspace(tmp_path_factory) -> dict:
     (root / "figures").mkdir()
     return {"root": root, "data": root / "data", "figures": root / "figures",
             "executed": root / "executed"}
+
+
+@pytest.fixture(scope="session")
+def estimator(tmp_path_factory):
+    """A real ForceEstimator trained quickly on a small twin data set (control tests)."""
+    from cflab.control.estimator_setup import load_or_train_estimator
+
+    return load_or_train_estimator(tmp_path_factory.mktemp("ctl_est"), quick=True, seed=0)
