@@ -21,9 +21,11 @@ def main() -> int:
     only = sys.argv[1:]
     results: list[Result] = []
     t0 = time.perf_counter()
+    ran = 0
     for name in mods:
         if only and not any(o in name for o in only):
             continue
+        ran += 1
         mod = importlib.import_module(f"benchmarks.{name}")
         sys.stdout.write(f"\n== {name} ==\n")
         sys.stdout.flush()

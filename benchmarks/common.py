@@ -18,6 +18,7 @@ class Result:
     p99_s: float
     n: int
     remark: str = ""
+    unit: str = "s"  # rows that report a value instead of a time set their unit here
 
 
 def measure(name: str, fn: Callable[[], object], *, n: int = 50, warmup: int = 3,
@@ -46,6 +47,10 @@ def _fmt(s: float) -> str:
 def print_results(results: list[Result]) -> None:
     """Print rows: name, median, p99, n, remark."""
     for r in results:
+        if r.unit != "s":
+            sys.stdout.write(f"{r.name:48s} value  {r.median_s:11.3g} {r.unit:<4s}{'':18s}"
+                             f"n={r.n:<5d} {r.remark}\n")
+            continue
         sys.stdout.write(f"{r.name:48s} median {_fmt(r.median_s)}  p99 {_fmt(r.p99_s)}  "
                          f"n={r.n:<5d} {r.remark}\n")
     sys.stdout.flush()

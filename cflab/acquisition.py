@@ -19,7 +19,13 @@ from .config import config_to_dict
 from .dataset import DatasetWriter, load_dataset
 from .devices import ResumePoint, Rig
 
-__all__ = ["AcquisitionPlan", "AcquisitionResult", "acquire"]
+__all__ = ["AcquisitionPlan", "AcquisitionResult", "acquire", "ensure_dataset", "QUICK_SAMPLES",
+           "FULL_TRAVEL_MICROSTEPS"]
+
+#: Samples of the notebooks' quick mode (the tests): the same travel, coarser.
+QUICK_SAMPLES = 120
+#: The thesis's travel from first contact to full deflection: 2000 samples × 3 micro-steps.
+FULL_TRAVEL_MICROSTEPS = 6000
 
 log = logging.getLogger(__name__)
 
@@ -144,6 +150,10 @@ def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, s
     deltas = plan.step_deltas()
     if done > plan.n_samples:
         raise ValueError(f"{out}: holds {done} samples, more than the planned {plan.n_samples}")
+    if done == plan.n_samples:
+        writer.close()
+        log.info("%s is complete (%d samples); nothing to acquire", out, done)
+        return AcquisitionResult(Path(out), done, 0, time.perf_counter() - t0, int(seed), plan)
     if done:
         rows = writer.stored_rows()
         expected = np.cumsum(deltas[:done])
@@ -178,3 +188,28 @@ def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, s
     wall = time.perf_counter() - t0
     log.info("acquired %d new samples into %s in %.1f s", plan.n_samples - done, out, wall)
     return AcquisitionResult(Path(out), plan.n_samples, plan.n_samples - done, wall, int(seed), plan)
+
+
+def ensure_dataset(path: str | Path, n_samples: int = 2000, *, seed: int = 0,
+                   backend: str = "twin", rig_file: str | Path | None = None,
+                   travel_microsteps: int = FULL_TRAVEL_MICROSTEPS, cycles: int = 0,
+                   progress: bool = False):
+    """Load the data set at ``path``, acquiring or completing it first when needed.
+
+    The plan spreads ``travel_microsteps`` over ``n_samples`` (3 per sample for the thesis's
+    2000), so a quick run covers the same deflection range with fewer samples. A folder
+    holding a different configuration (other size, seed or rig) is replaced. Lets every
+    notebook rerun on its own.
+
+    Returns
+    -------
+    cflab.dataset.Dataset
+    """
+    from .rigs import open_rig
+
+    plan = AcquisitionPlan(n_samples=n_samples,
+                           microsteps_per_sample=max(1, travel_microsteps // n_samples),
+                           cycles=cycles)
+    with open_rig(rig_file, backend=backend, seed=seed) as rig:
+        acquire(rig, path, plan, seed=seed, resume=True, overwrite=True, progress=progress)
+    return load_dataset(path)

@@ -113,3 +113,69 @@ def plot_hysteresis(dataset, ax=None):
     ax.grid(alpha=0.3)
     ax.legend()
     return ax.figure
+
+
+# --------------------------------------------------------------------------------------------
+# chapters 3 and 4: force models
+
+
+def plot_predicted_vs_actual(y_true_N, y_pred_N, title: str = "", *, axes=None):
+    """Predicted against actual force, one panel per axis (Figs 3.4, 3.5, 4.6 b)."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    y_true_N, y_pred_N = np.asarray(y_true_N), np.asarray(y_pred_N)
+    if axes is None:
+        _, axes = plt.subplots(1, 2, figsize=(9, 4))
+    for k, (ax, name) in enumerate(zip(axes, ("Fx", "Fy"))):
+        t, p = y_true_N[:, k], y_pred_N[:, k]
+        lo, hi = float(min(t.min(), p.min())), float(max(t.max(), p.max()))
+        ax.plot([lo, hi], [lo, hi], "k--", lw=0.8, label="ideal")
+        ax.scatter(t, p, s=6, alpha=0.6, label="test samples")
+        r = float(np.corrcoef(t, p)[0, 1]) if np.std(t) > 0 and np.std(p) > 0 else float("nan")
+        ax.set_title(f"{title} {name} (r = {r:.3f})", fontsize=9)
+        ax.set_xlabel(f"actual {name} (N)")
+        ax.set_ylabel(f"predicted {name} (N)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    return axes[0].figure
+
+
+def plot_fig_4_6(history: dict, y_test_N, y_test_pred_N, y_all_N, y_all_pred_N):
+    """Fig 4.6: (a) train/validation loss, (b) correlation, (c) error distribution,
+    (d) actual and predicted over all samples."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig = plt.figure(figsize=(13, 8))
+    gs = fig.add_gridspec(2, 4)
+    ax = fig.add_subplot(gs[0, 0:2])
+    ax.semilogy(history.get("loss", []), label="train")
+    if "val_loss" in history:
+        ax.semilogy(history["val_loss"], label="validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE loss (N²)")
+    ax.set_title("(a) loss", fontsize=9)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    plot_predicted_vs_actual(y_test_N, y_test_pred_N, "(b)",
+                             axes=[fig.add_subplot(gs[0, 2]), fig.add_subplot(gs[0, 3])])
+    ax = fig.add_subplot(gs[1, 0])
+    err = np.asarray(y_test_pred_N) - np.asarray(y_test_N)
+    ax.hist(err[:, 0], bins=40, alpha=0.6, label="Fx")
+    ax.hist(err[:, 1], bins=40, alpha=0.6, label="Fy")
+    ax.set_xlabel("prediction error (N)")
+    ax.set_title("(c) error distribution (test)", fontsize=9)
+    ax.legend()
+    ax = fig.add_subplot(gs[1, 1:])
+    idx = np.arange(len(y_all_N))
+    for k, name in enumerate(("Fx", "Fy")):
+        ax.plot(idx, np.asarray(y_all_N)[:, k], lw=0.8, label=f"{name} actual")
+        ax.plot(idx, np.asarray(y_all_pred_N)[:, k], lw=0.6, ls="--", label=f"{name} predicted")
+    ax.set_xlabel("sample")
+    ax.set_ylabel("force (N)")
+    ax.set_title("(d) all samples", fontsize=9)
+    ax.legend(fontsize=8, ncol=2)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig

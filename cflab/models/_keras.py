@@ -11,5 +11,8 @@ def keras():
     os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
     os.environ.setdefault("KERAS_BACKEND", "tensorflow")
     import keras as _keras  # noqa: PLC0415
+    import tensorflow as _tf  # noqa: PLC0415
 
+    # tf.function retracing notices (one model per configuration is expected here)
+    _tf.get_logger().setLevel("ERROR")
     return _keras

@@ -24,7 +24,7 @@ from .estimators import make_pipeline
 from .metrics import force_metrics
 from .splits import Split
 
-__all__ = ["TrainedModel", "train_config", "Table31Result", "run_table_3_1"]
+__all__ = ["TrainedModel", "train_config", "Table31Result", "run_table_3_1", "table_3_1_findings"]
 
 log = logging.getLogger(__name__)
 
@@ -206,3 +206,36 @@ def run_table_3_1(feature_sets: dict, split: Split, *, configs=TABLE_3_1, epochs
                 bar.update(1)
     bar.close()
     return Table31Result([results[i] for i in range(len(jobs))], seed, epochs, fingerprint)
+
+
+def table_3_1_findings(result: Table31Result) -> list[str]:
+    """The thesis's three findings, each checked against our numbers (text for the notebook).
+
+    1. the shallow ANN (row 2) matches or beats the 9-layer DNN (row 1);
+    2. the dropout variants (rows 5, 7) fail to converge (R² far below the plain ANN's);
+    3. the linear SVR improves with feature dimension (rows 8 → 9 → 10: 22 → 36 → 106).
+    """
+    df = result.to_pandas().set_index("no")
+    out = []
+
+    def have(*nos):
+        return all(n in df.index for n in nos)
+
+    if have(1, 2):
+        holds = df.loc[2, "mae_N"] <= df.loc[1, "mae_N"] * 1.05
+        out.append(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: shallow ANN (MAE "
+                   f"{df.loc[2, 'mae_N']:.4f} N) matches or beats the 9-layer DNN "
+                   f"({df.loc[1, 'mae_N']:.4f} N) [within 5 %].")
+    if have(2, 5, 7):
+        r2 = df.loc[[5, 7], "r2"]
+        holds = bool((r2 < 0.5 * df.loc[2, "r2"]).all())
+        out.append(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: dropout variants fail to converge "
+                   f"(R² rows 5, 7: {r2.iloc[0]:.3f}, {r2.iloc[1]:.3f} vs plain ANN "
+                   f"{df.loc[2, 'r2']:.3f}).")
+    if have(8, 9, 10):
+        m = df.loc[[8, 9, 10], "mae_N"].to_numpy()
+        holds = bool(m[0] >= m[1] >= m[2])
+        out.append(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: linear SVR improves with feature "
+                   f"dimension (MAE at {df.loc[8, 'feature_dim']}/{df.loc[9, 'feature_dim']}/"
+                   f"{df.loc[10, 'feature_dim']} features: {m[0]:.4f}/{m[1]:.4f}/{m[2]:.4f} N).")
+    return out
