@@ -1,0 +1,12 @@
+"""Closed-loop contact-force control (thesis chapter 4): PD law, loop runner, experiments.
+
+The controlled contact force is the magnitude ``|F| = hypot(fx, fy)`` of the vision estimate.
+"""
+
+from .loop import COLUMNS, ControlResult, SafetyConfig, TruthFrameEstimator, WallClock, run_loop
+from .pd import PDConfig, PDForceController
+from .references import Reference, levels_reference, sine_reference, step_reference
+
+__all__ = ["PDConfig", "PDForceController", "SafetyConfig", "ControlResult", "run_loop",
+           "WallClock", "TruthFrameEstimator", "COLUMNS", "Reference", "step_reference",
+           "levels_reference", "sine_reference"]

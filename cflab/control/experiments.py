@@ -1,0 +1,330 @@
+"""The chapter-4 experiments on the manipulator twin, their metrics, and the gain tuning.
+
+Run names: ``step``, ``levels``, ``sine_0p5hz``, ``sine_1hz`` + ``_<period>ms`` (``_100ms``:
+the thesis's Python loop; ``_33ms``: one camera frame) + ``_beating`` when the heartbeat
+simulator moves the surface (``HEARTBEAT``: 1 mm zero-to-peak at 1.2 Hz, 72 beats/min).
+
+Metrics per run (:func:`run_metrics`), against the true force (twin) and against the estimate:
+RMS error ± std of ``|error|`` (the thesis's "0.01 ± 0.01 N"), and for steps the 10–90 % rise
+time, overshoot and 5 % settling time (:func:`cflab.control.metrics.step_metrics`, i.e.
+:func:`control.step_info`).
+
+Gain tuning (:func:`tune_gains`) — repeatable, no hand editing: a log-spaced grid over
+``(Kp, Kd)`` evaluated on the fast surrogate twin (``ManipulatorConfig(render=False)``: same
+motor, latency and rod mechanics; the estimator replaced by the true force of the delivered,
+one-frame-old frame plus seeded Gaussian noise of the trained estimator's size), minimising
+
+.. math:: J = \\mathrm{RMS}_{step} + 2\\,\\mathrm{overshoot}_{step}
+              + \\mathrm{RMS}_{0.5 Hz} + \\mathrm{RMS}_{1 Hz}
+
+(all against the true force, N; a safety trip adds 1 N), then a Nelder–Mead refinement from the
+best grid point (in log-gain space, at most ``refine_evals`` evaluations). Each controller
+period is tuned separately with the same procedure and seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .loop import ControlResult, SafetyConfig, TruthFrameEstimator, run_loop
+from .metrics import rms_error, step_metrics
+from .pd import PDConfig
+from .references import Reference, levels_reference, sine_reference, step_reference
+
+__all__ = ["EXPERIMENTS", "HEARTBEAT", "PERIODS_S", "run_name", "make_reference",
+           "run_experiment", "run_metrics", "run_suite", "write_metrics", "tune_gains",
+           "TuningResult", "plant_limits", "plot_fig_4_7", "plot_fig_4_8", "THESIS"]
+
+log = logging.getLogger(__name__)
+
+EXPERIMENTS = ("step", "levels", "sine_0p5hz", "sine_1hz")
+#: Controller periods: the thesis's 100 ms and one camera frame (1/30 s, "33 ms").
+PERIODS_S = {"100ms": 0.1, "33ms": 1 / 30}
+#: Heartbeat simulator setting of the ``_beating`` runs: (amplitude_m, rate_hz).
+HEARTBEAT = (0.001, 1.2)
+
+#: Values quoted from the thesis (DIGEST.md, chapter 4), N and s.
+THESIS = {"step": {"overshoot_N": 0.02, "rise_time_s": 0.2},
+          "levels": {"rms_N": 0.01, "std_N": 0.01},
+          "sine_0p5hz": {"rms_N": 0.04, "std_N": 0.03},
+          "sine_1hz": {"rms_N": 0.06, "std_N": 0.03}}
+
+
+def run_name(experiment: str, period_s: float, beating: bool = False) -> str:
+    """``sine_1hz_33ms_beating`` etc."""
+    if experiment not in EXPERIMENTS:
+        raise ValueError(f"experiment must be one of {EXPERIMENTS}, got {experiment!r}")
+    ms = int(round(period_s * 1e3))
+    return f"{experiment}_{ms}ms" + ("_beating" if beating else "")
+
+
+def make_reference(experiment: str, *, quick: bool = False) -> Reference:
+    """The experiment's reference (QUICK: shorter holds and sine records)."""
+    if experiment == "step":
+        return step_reference(0.2, 2.5 if quick else 5.0)
+    if experiment == "levels":
+        return levels_reference(hold_s=1.0 if quick else 5.0)
+    f = 0.5 if experiment == "sine_0p5hz" else 1.0
+    return sine_reference(f, 0.2, 0.2, duration_s=4.0 if quick else 10.0,
+                          ramp_s=1.5 if quick else 3.0)
+
+
+def run_metrics(res: ControlResult, reference: Reference) -> dict:
+    """RMS errors (true and estimated) and, for steps, step metrics; see the module notes."""
+    ok = res.controlled & reference.evaluation_mask(res.t_s)
+    tr = rms_error(res.f_desired_N[ok], res.f_true_N[ok])
+    es = rms_error(res.f_desired_N[ok], res.f_estimated_N[ok])
+    m = {"rms_error_true_N": tr["rms_N"], "std_error_true_N": tr["std_N"],
+         "rms_error_estimated_N": es["rms_N"], "std_error_estimated_N": es["std_N"],
+         "period_s": res.config["pd"]["period_s"], "kp_pwm_per_N": res.config["pd"]["kp_pwm_per_N"],
+         "kd_pwm_s_per_N": res.config["pd"]["kd_pwm_s_per_N"], "stop_reason": res.stop_reason,
+         "beating": res.config["heartbeat"] is not None, "n_ticks": int(ok.sum()),
+         "max_true_N": float(np.nanmax(res.truth_f_N)) if res.truth_f_N.size else float("nan"),
+         "wall_s": res.wall_s}
+    if reference.kind == "step":
+        f = reference.params["force_N"]
+        st_true = step_metrics(res.t_s[ok], res.f_true_N[ok], f)
+        st_est = step_metrics(res.t_s[ok], res.f_estimated_N[ok], f)
+        m.update({"overshoot_N": st_true["overshoot_N"], "rise_time_s": st_true["rise_time_s"],
+                  "settling_time_s": st_true["settling_time_s"],
+                  "overshoot_estimated_N": st_est["overshoot_N"],
+                  "rise_time_estimated_s": st_est["rise_time_s"],
+                  "settling_time_estimated_s": st_est["settling_time_s"]})
+    return m
+
+
+def _open(manip_config, seed: int, render: bool):
+    from ..sim.manipulator import ManipulatorConfig, open_manipulator_twin
+
+    cfg = manip_config or ManipulatorConfig()
+    if cfg.render != render:
+        cfg = dataclasses.replace(cfg, render=render)
+    return open_manipulator_twin(cfg, seed=seed)
+
+
+def run_experiment(estimator, experiment: str, pd: PDConfig, *, beating: bool = False,
+                   quick: bool = False, manip_config=None, safety: SafetyConfig | None = None,
+                   seed: int = 0, progress: bool = False, rig=None) -> ControlResult:
+    """One experiment on a fresh twin (or on ``rig``); metrics in ``result.metrics``.
+
+    ``estimator=None`` runs the fast surrogate (:class:`TruthFrameEstimator`, unrendered twin).
+    """
+    ref = make_reference(experiment, quick=quick)
+    if rig is None:
+        rig = _open(manip_config, seed, render=estimator is not None)
+    est = estimator if estimator is not None else TruthFrameEstimator(0.01, seed)
+    res = run_loop(rig, est, ref, pd, safety=safety, name=run_name(experiment, pd.period_s, beating),
+                   seed=seed, heartbeat=HEARTBEAT if beating else None, progress=progress)
+    res.metrics = run_metrics(res, ref)
+    return res
+
+
+def run_suite(estimator, gains: dict, *, quick: bool = False, manip_config=None, seed: int = 0,
+              beating=(False, True), experiments=EXPERIMENTS, progress: bool = False) -> dict:
+    """All experiments for every ``{period_label: PDConfig}`` and heartbeat setting."""
+    out = {}
+    for (label, pd), beat, exp in itertools.product(gains.items(), beating, experiments):
+        res = run_experiment(estimator, exp, pd, beating=beat, quick=quick,
+                             manip_config=manip_config, seed=seed, progress=progress)
+        out[res.name] = res
+        log.info("%s: RMS true %.4f N, est %.4f N (%s, %.1f s wall)", res.name,
+                 res.metrics["rms_error_true_N"], res.metrics["rms_error_estimated_N"],
+                 res.stop_reason, res.wall_s)
+    return out
+
+
+def write_metrics(results: dict, figures_dir: str | Path) -> Path:
+    """``control_metrics.json`` (one object per run) and ``control_<run>.csv`` per run."""
+    figures_dir = Path(figures_dir)
+    figures_dir.mkdir(parents=True, exist_ok=True)
+    for r in results.values():
+        r.to_pandas().to_csv(figures_dir / f"control_{r.name}.csv", index=False,
+                             float_format="%.6g")
+    path = figures_dir / "control_metrics.json"
+
+    def clean(v):
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+
+    data = {n: {k: clean(v) for k, v in r.metrics.items()} for n, r in results.items()}
+    path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    log.info("wrote %s (%d runs)", path, len(data))
+    return path
+
+
+# ------------------------------------------------------------------------------ tuning
+@dataclass
+class TuningResult:
+    """Outcome of :func:`tune_gains`.
+
+    Attributes
+    ----------
+    best : PDConfig
+    cost : float
+        Cost ``J`` of ``best`` (N).
+    table : list of dict
+        Every evaluation: ``kp_pwm_per_N``, ``kd_pwm_s_per_N``, ``cost`` and its terms, ``stage``.
+    period_s : float
+    seed : int
+    """
+
+    best: PDConfig
+    cost: float
+    table: list
+    period_s: float
+    seed: int
+
+    def to_pandas(self):
+        import pandas as pd
+
+        return pd.DataFrame(self.table)
+
+
+def _cost(kp: float, kd: float, period_s: float, *, quick: bool, seed: int, manip_config,
+          noise_std_N: float, derivative_filter_s: float) -> dict:
+    pd = PDConfig(kp, kd, period_s=period_s, derivative_filter_s=derivative_filter_s)
+    terms = {}
+    penalty = 0.0
+    for exp in ("step", "sine_0p5hz", "sine_1hz"):
+        ref = make_reference(exp, quick=quick)
+        rig = _open(manip_config, seed, render=False)
+        res = run_loop(rig, TruthFrameEstimator(noise_std_N, seed), ref, pd,
+                       name=run_name(exp, period_s), seed=seed)
+        m = run_metrics(res, ref)
+        terms[f"rms_{exp}_N"] = m["rms_error_true_N"]
+        if exp == "step":
+            terms["overshoot_step_N"] = m["overshoot_N"]
+        if res.stop_reason != "completed":
+            penalty += 1.0
+    cost = (terms["rms_step_N"] + 2 * terms["overshoot_step_N"] + terms["rms_sine_0p5hz_N"]
+            + terms["rms_sine_1hz_N"] + penalty)
+    return {"kp_pwm_per_N": kp, "kd_pwm_s_per_N": kd, "cost": cost, "penalty": penalty, **terms}
+
+
+def tune_gains(period_s: float, *, quick: bool = False, seed: int = 0, manip_config=None,
+               noise_std_N: float = 0.01, kp_grid=None, kd_grid=None, refine_evals: int = 20,
+               derivative_filter_s: float = 0.05) -> TuningResult:
+    """Grid + Nelder–Mead search of ``(Kp, Kd)`` minimising ``J`` (module notes) on the twin.
+
+    Parameters
+    ----------
+    period_s : float
+        Controller period to tune for.
+    quick : bool
+        Short runs, 3×3 grid, no refinement.
+    noise_std_N : float
+        Per-axis noise of the surrogate estimator (use the trained estimator's test error).
+    kp_grid, kd_grid : sequence of float, optional
+        PWM/N and PWM·s/N grids (default log-spaced 500…16000 and 0, 10…300).
+    refine_evals : int
+        Nelder–Mead evaluations after the grid (0: none).
+    """
+    from scipy.optimize import minimize
+
+    if kp_grid is None:
+        kp_grid = np.geomspace(1000, 8000, 3) if quick else np.geomspace(500, 16000, 6)
+    if kd_grid is None:
+        kd_grid = [0.0, 30.0, 150.0] if quick else [0.0, 10.0, 30.0, 100.0, 300.0]
+    if quick:
+        refine_evals = 0
+    kw = dict(quick=quick, seed=seed, manip_config=manip_config, noise_std_N=noise_std_N,
+              derivative_filter_s=derivative_filter_s)
+    table = []
+    for kp, kd in itertools.product(kp_grid, kd_grid):
+        row = _cost(float(kp), float(kd), period_s, **kw)
+        row["stage"] = "grid"
+        table.append(row)
+    best = min(table, key=lambda r: r["cost"])
+    if refine_evals > 0:
+        def f(z):
+            kp, kd = math.exp(z[0]), max(math.exp(z[1]) - 1.0, 0.0)
+            row = _cost(kp, kd, period_s, **kw)
+            row["stage"] = "nelder-mead"
+            table.append(row)
+            return row["cost"]
+
+        z0 = [math.log(best["kp_pwm_per_N"]), math.log(best["kd_pwm_s_per_N"] + 1.0)]
+        minimize(f, z0, method="Nelder-Mead",
+                 options={"maxfev": refine_evals, "xatol": 0.05, "fatol": 1e-4,
+                          "initial_simplex": [z0, [z0[0] + 0.3, z0[1]], [z0[0], z0[1] + 0.7]]})
+        best = min(table, key=lambda r: r["cost"])
+    pd = PDConfig(best["kp_pwm_per_N"], best["kd_pwm_s_per_N"], period_s=period_s,
+                  derivative_filter_s=derivative_filter_s)
+    log.info("tuned %.0f ms: Kp=%.0f PWM/N, Kd=%.1f PWM s/N, J=%.4f N (%d evaluations)",
+             period_s * 1e3, pd.kp_pwm_per_N, pd.kd_pwm_s_per_N, best["cost"], len(table))
+    return TuningResult(pd, best["cost"], table, period_s, seed)
+
+
+# ------------------------------------------------------------------------------ plant limits
+def plant_limits(manip_config=None, *, forces_N=(0.05, 0.1, 0.2, 0.3)) -> dict:
+    """What the motor allows: max |F| rate (N/s) at several forces, the fastest possible 0→0.2 N
+    rise (10–90 %, full duty from rest, s) and each sinusoid's required peak rate (N/s)."""
+    from ..sim.manipulator import ManipulatorConfig, ManipulatorTwin
+
+    cfg = dataclasses.replace(manip_config or ManipulatorConfig(), render=False)
+    tw = ManipulatorTwin(cfg)
+    rates = {f"{f:g}": tw.max_force_rate_N_per_s(f) for f in forces_N}
+    # full-duty run from rest: time from 10 % to 90 % of 0.2 N (open loop)
+    tw2 = ManipulatorTwin(cfg)
+    t10 = t90 = None
+    while tw2.t_s < 10.0 and t90 is None:
+        tw2.command(255)
+        tw2.advance(1 / 30)
+        f = tw2.force_magnitude_N
+        if t10 is None and f >= 0.02:
+            t10 = tw2.t_s
+        if f >= 0.18:
+            t90 = tw2.t_s
+    return {"max_speed_mm_per_s": cfg.max_speed_m_per_s * 1e3,
+            "max_force_rate_N_per_s": rates,
+            "min_rise_time_0p2N_s": (t90 - t10) if (t10 is not None and t90 is not None)
+            else float("nan"),
+            "sine_peak_rate_required_N_per_s": {"0.5 Hz": 0.1 * 2 * math.pi * 0.5,
+                                                "1 Hz": 0.1 * 2 * math.pi * 1.0},
+            "lead_m": cfg.lead_m, "frame_latency_s": cfg.frame_latency_frames / cfg.camera_fps,
+            "command_latency_s": cfg.command_latency_s}
+
+
+# ------------------------------------------------------------------------------ figures
+def plot_fig_4_7(results: dict, period_label: str = "100ms", ax=None):
+    """Fig 4.7: the 0.2 N step (still surface and beating), desired/estimated/true."""
+    import matplotlib.pyplot as plt
+
+    names = [n for n in (f"step_{period_label}", f"step_{period_label}_beating") if n in results]
+    if ax is None:
+        fig, axes = plt.subplots(1, len(names), figsize=(6 * len(names), 3.3), squeeze=False)
+        axes = axes[0]
+    else:
+        axes = [ax]
+    for a, n in zip(axes, names):
+        r = results[n]
+        m = r.metrics
+        results[n].plot(a, title=f"{n}: rise {m['rise_time_s']:.2f} s, overshoot "
+                                 f"{m['overshoot_N']:.3f} N (true)")
+    return axes[0].figure
+
+
+def plot_fig_4_8(results: dict, period_label: str = "100ms", beating: bool = False):
+    """Fig 4.8 a–c: levels, 0.5 Hz and 1 Hz sinusoids."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8.5))
+    sfx = f"_{period_label}" + ("_beating" if beating else "")
+    for a, exp, letter in zip(axes, ("levels", "sine_0p5hz", "sine_1hz"), "abc"):
+        n = exp + sfx
+        if n not in results:
+            a.set_axis_off()
+            continue
+        m = results[n].metrics
+        results[n].plot(a, title=f"({letter}) {n}: RMS error {m['rms_error_true_N']:.3f} ± "
+                                 f"{m['std_error_true_N']:.3f} N (true), "
+                                 f"{m['rms_error_estimated_N']:.3f} N (estimate)")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,474 @@
+"""The force-control loop: frame → estimator → PD → insertion motor, with its safety layer.
+
+Each controller tick (every ``PDConfig.period_s`` on the rig's clock): grab the latest camera
+frame, estimate the tip force, take ``|F| = hypot(fx, fy)`` as the contact force, run the PD
+law and send the signed duty. The same code drives the twin (simulated clock: ``sleep``
+integrates the physics) and hardware (:class:`WallClock`: ``sleep`` until the next period).
+
+Safety (:class:`SafetyConfig`), checked every tick *before* a command is sent; any trip stops
+the loop with ``result.stop_reason`` and drives the catheter out (:func:`_retract`):
+
+* ``ceiling``: the estimate — or its extrapolation over one period plus the frame latency at
+  the current rate of rise (``lookahead``) — exceeds ``ceiling_N`` (0.45 N, the perforation
+  bound);
+* ``catheter_lost``: the estimator raises :class:`cflab.vision.CatheterNotFoundError`;
+* ``nan_estimate``: a non-finite estimate;
+* ``frozen_frames``: the camera returned an identical frame ``max_repeated_frames + 1`` times
+  in a row (real frames always differ by sensor noise);
+* ``camera_error``: ``grab`` raised;
+* ``link_lost``: the motor raised :class:`cflab.devices.LinkLostError` — it cannot be
+  commanded; the firmware's watchdog stops it (the loop waits ``watchdog_wait_s`` on the twin).
+
+The PWM is clamped twice: by the controller (``±output_limit_pwm``) and here (``±255``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..devices import DeviceError, LinkLostError
+from .pd import PDConfig, PDForceController
+from .references import Reference
+
+__all__ = ["SafetyConfig", "ControlResult", "run_loop", "WallClock", "TruthFrameEstimator",
+           "COLUMNS"]
+
+log = logging.getLogger(__name__)
+
+COLUMNS = ("t_s", "f_desired_N", "f_estimated_N", "f_true_N", "pwm")
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Safety limits of the loop.
+
+    Parameters
+    ----------
+    ceiling_N : float
+        Force ceiling on the estimate (0.45 N: perforation risk above it).
+    lookahead : bool
+        Also trip when ``F_est + max(dF_est/dt, 0)·(period + frame_latency_s)`` exceeds the
+        ceiling (the force keeps rising until the next command lands).
+    frame_latency_s : float
+        Camera latency used by the look-ahead (one frame at 30 frames/s).
+    rate_window_s : float
+        The look-ahead's rate is the estimate's slope over this window (s), not one tick, so
+        estimator noise is not differentiated at the frame rate.
+    max_reference_N : float or None
+        Desired forces are clamped to this (None: not clamped).
+    max_repeated_frames : int
+        Identical consecutive frames tolerated before ``frozen_frames`` trips.
+    retract_pwm : int
+        Duty used to retract (applied as −retract_pwm).
+    release_N : float
+        Retraction ends when the estimate stays below this for ``release_frames`` ticks …
+    release_frames : int
+    retract_margin_s : float
+        … plus this much further retraction.
+    retract_blind_s : float
+        Retraction time when no estimate is available (camera/catheter faults): enough for the
+        full insertion travel at no-load speed.
+    watchdog_wait_s : float
+        After a lost link, how long the loop waits (rig clock) for the firmware watchdog.
+    """
+
+    ceiling_N: float = 0.45
+    lookahead: bool = False
+    frame_latency_s: float = 1 / 30
+    rate_window_s: float = 0.1
+    max_reference_N: float | None = None
+    max_repeated_frames: int = 1
+    retract_pwm: int = 255
+    release_N: float = 0.02
+    release_frames: int = 3
+    retract_margin_s: float = 0.2
+    retract_blind_s: float = 3.5
+    watchdog_wait_s: float = 0.6
+
+    def __post_init__(self) -> None:
+        for n in ("ceiling_N", "frame_latency_s", "rate_window_s", "release_N", "retract_margin_s",
+                  "retract_blind_s", "watchdog_wait_s"):
+            v = getattr(self, n)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or v < 0:
+                raise ValueError(f"SafetyConfig.{n} must be a finite number >= 0, got {v!r}")
+        if self.ceiling_N <= 0:
+            raise ValueError(f"SafetyConfig.ceiling_N must be > 0, got {self.ceiling_N!r}")
+        if not (isinstance(self.retract_pwm, int) and 0 < self.retract_pwm <= 255):
+            raise ValueError(f"SafetyConfig.retract_pwm must be an integer in 1..255, "
+                             f"got {self.retract_pwm!r}")
+        for n in ("max_repeated_frames", "release_frames"):
+            v = getattr(self, n)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"SafetyConfig.{n} must be an integer >= 0, got {v!r}")
+        if self.max_reference_N is not None and not (self.max_reference_N > 0):
+            raise ValueError(f"SafetyConfig.max_reference_N must be > 0 or None, "
+                             f"got {self.max_reference_N!r}")
+
+
+class WallClock:
+    """Wall-clock time for hardware: :meth:`sleep` blocks (``time.perf_counter`` based)."""
+
+    def __init__(self) -> None:
+        self._t0 = time.perf_counter()
+
+    def now_s(self) -> float:
+        return time.perf_counter() - self._t0
+
+    def sleep(self, dt_s: float) -> None:
+        if dt_s < 0:
+            raise ValueError(f"sleep duration must be >= 0, got {dt_s}")
+        end = time.perf_counter() + dt_s
+        while True:
+            left = end - time.perf_counter()
+            if left <= 0:
+                return
+            time.sleep(min(left, 0.002) if left < 0.004 else left - 0.002)
+
+
+class TruthFrameEstimator:
+    """Surrogate estimator for fast tuning on the twin (``ManipulatorConfig(render=False)``).
+
+    The twin's camera then delivers "truth frames" ``[k, fx_N, fy_N]`` (the true force of the
+    frame, with the camera's latency); this adds seeded Gaussian noise of ``noise_std_N`` per
+    axis (the trained estimator's error) and a constant ``bias_N``. NaN forces (hidden catheter)
+    raise :class:`cflab.vision.CatheterNotFoundError`, like :class:`ForceEstimator`.
+    """
+
+    def __init__(self, noise_std_N: float = 0.01, seed: int = 0, bias_N=(0.0, 0.0)) -> None:
+        self.noise_std_N = float(noise_std_N)
+        self.bias_N = np.asarray(bias_N, float)
+        self._rng = np.random.default_rng([int(seed), 77])
+
+    def predict(self, frame: np.ndarray) -> np.ndarray:
+        f = np.asarray(frame, float)[1:3]
+        if not np.all(np.isfinite(f)):
+            from ..vision import CatheterNotFoundError
+
+            raise CatheterNotFoundError("truth frame without catheter")
+        return f + self.bias_N + self._rng.normal(0.0, self.noise_std_N, 2)
+
+
+@dataclass
+class ControlResult:
+    """One control run.
+
+    Attributes
+    ----------
+    name : str
+        Run name (``step_100ms``, ``sine_1hz_33ms_beating``, ...).
+    t_s, f_desired_N, f_estimated_N, f_true_N, pwm : ndarray
+        Per-tick log (``f_true_N`` NaN on hardware; ``f_estimated_N`` NaN when no estimate).
+    config : dict
+        PD, safety, reference and rig settings.
+    seed : int
+    stop_reason : str
+        ``"completed"`` or the safety trip (see the module docstring).
+    t_stop_s : float or None
+        When the loop stopped controlling (NaN-free rows before it are the controlled part).
+    truth_t_s, truth_f_N : ndarray
+        Twin only: true |F| at every camera frame (finer than the ticks).
+    wall_s : float
+        Wall time of the run.
+    iteration_s : ndarray
+        Wall time of each tick's estimator + controller work.
+    """
+
+    name: str
+    t_s: np.ndarray
+    f_desired_N: np.ndarray
+    f_estimated_N: np.ndarray
+    f_true_N: np.ndarray
+    pwm: np.ndarray
+    config: dict
+    seed: int
+    stop_reason: str = "completed"
+    t_stop_s: float | None = None
+    truth_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    truth_f_N: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    wall_s: float = 0.0
+    iteration_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    metrics: dict = field(default_factory=dict)
+
+    @property
+    def controlled(self) -> np.ndarray:
+        """Mask of the ticks under control (before a safety stop)."""
+        if self.t_stop_s is None:
+            return np.ones(self.t_s.shape, bool)
+        return self.t_s < self.t_stop_s
+
+    def to_pandas(self):
+        """The per-tick log as a DataFrame with :data:`COLUMNS`."""
+        import pandas as pd
+
+        return pd.DataFrame({c: getattr(self, c) for c in COLUMNS})
+
+    def plot(self, ax=None, *, title: str | None = None):
+        """Desired, estimated and true |F| against time (Fig 4.7 / 4.8 style)."""
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(figsize=(8, 3.2))
+        ax.plot(self.t_s, self.f_desired_N, "k--", lw=1.0, label="desired")
+        ax.plot(self.t_s, self.f_estimated_N, lw=1.0, label="estimated (vision)")
+        if np.any(np.isfinite(self.f_true_N)):
+            ax.plot(self.t_s, self.f_true_N, lw=1.0, alpha=0.8, label="true (twin)")
+        if self.t_stop_s is not None:
+            ax.axvline(self.t_stop_s, color="r", lw=0.8, label=f"stop: {self.stop_reason}")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("|F| on the tip (N)")
+        ax.set_title(title or self.name, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+        return ax.figure
+
+    def save(self, folder: str | Path) -> tuple[Path, Path]:
+        """Write ``control_<name>.csv`` (the log) and ``control_<name>.json`` (config, metrics)."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        csv = folder / f"control_{self.name}.csv"
+        self.to_pandas().to_csv(csv, index=False, float_format="%.6g")
+        meta = folder / f"control_{self.name}.json"
+        meta.write_text(json.dumps({"name": self.name, "seed": self.seed,
+                                    "stop_reason": self.stop_reason, "t_stop_s": self.t_stop_s,
+                                    "config": self.config, "metrics": self.metrics,
+                                    "wall_s": self.wall_s}, indent=2, default=float) + "\n",
+                        encoding="utf-8")
+        return csv, meta
+
+
+def _true_force(rig) -> float:
+    gt = rig.ground_truth() if hasattr(rig, "ground_truth") else {}
+    return float(gt.get("f_true_N", float("nan")))
+
+
+def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *,
+             safety: SafetyConfig | None = None, name: str = "run", seed: int = 0,
+             heartbeat: tuple[float, float] | None = None, progress: bool = False
+             ) -> ControlResult:
+    """Run one closed-loop experiment.
+
+    Parameters
+    ----------
+    rig : ManipulatorRig
+        ``camera``, ``motor`` (InsertionMotor), ``heartbeat`` and ``clock``; ``ground_truth()``
+        gives the true force on the twin (logged, never used for control).
+    estimator : object
+        ``predict(image) -> (fx_N, fy_N)`` (a :class:`cflab.models.estimator.ForceEstimator`).
+    reference : Reference
+        Desired |F| over time; the run lasts ``reference.duration_s``.
+    pd : PDConfig
+    safety : SafetyConfig
+    name : str
+    seed : int
+        Recorded (the twin and any noise were seeded with it by the caller).
+    heartbeat : (amplitude_m, rate_hz) or None
+        Start the heartbeat simulator for the run.
+    progress : bool
+        ``tqdm.auto`` progress bar.
+
+    Returns
+    -------
+    ControlResult
+    """
+    from ..vision import CatheterNotFoundError
+
+    pd = pd or PDConfig()
+    safety = safety or SafetyConfig()
+    ctrl = PDForceController(pd)
+    clock, cam, motor = rig.clock, rig.camera, rig.motor
+    T = pd.period_s
+    n = int(math.floor(reference.duration_s / T + 1e-9)) + 1
+    rows: list[tuple] = []
+    iters: list[float] = []
+    reason, t_stop = "completed", None
+    prev_frame = None
+    repeats = 0
+    hist: list[tuple[float, float]] = []  # (t, estimate) over the look-ahead's rate window
+    wall0 = time.perf_counter()
+    t0 = clock.now_s()
+    if heartbeat is not None and heartbeat[0] > 0:
+        rig.heartbeat.start(*heartbeat)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n, desc=name, unit="tick", leave=False)
+    have_estimate = True
+    try:
+        for i in range(n):
+            target = t0 + i * T
+            wait = target - clock.now_s()
+            if wait > 0:
+                clock.sleep(wait)
+            elif i and wait < -T:
+                log.warning("%s: tick %d is %.1f ms late", name, i, -wait * 1e3)
+            t_rel = clock.now_s() - t0
+            f_des = reference(t_rel)
+            if safety.max_reference_N is not None:
+                f_des = min(f_des, safety.max_reference_N)
+            f_true = _true_force(rig)
+            w0 = time.perf_counter()
+            try:
+                frame = cam.grab()
+            except Exception as exc:  # noqa: BLE001 - any camera failure is a fault
+                reason, have_estimate = "camera_error", False
+                log.error("%s: camera failed at t=%.3f s (%s): retracting", name, t_rel, exc)
+                rows.append((t_rel, f_des, np.nan, f_true, 0.0))
+                break
+            if prev_frame is not None and frame is prev_frame or (
+                    prev_frame is not None and np.array_equal(frame, prev_frame)):
+                repeats += 1
+            else:
+                repeats = 0
+            prev_frame = frame
+            if repeats > safety.max_repeated_frames:
+                reason, have_estimate = "frozen_frames", False
+                log.error("%s: %d identical frames in a row at t=%.3f s: retracting", name,
+                          repeats + 1, t_rel)
+                rows.append((t_rel, f_des, np.nan, f_true, 0.0))
+                break
+            try:
+                f_xy = np.asarray(estimator.predict(frame), float)
+                f_est = float(np.hypot(f_xy[0], f_xy[1]))
+            except CatheterNotFoundError as exc:
+                reason, have_estimate = "catheter_lost", False
+                log.error("%s: catheter not found at t=%.3f s (%s): retracting", name, t_rel, exc)
+                rows.append((t_rel, f_des, np.nan, f_true, 0.0))
+                break
+            if not math.isfinite(f_est):
+                reason, have_estimate = "nan_estimate", False
+                log.error("%s: non-finite estimate at t=%.3f s: retracting", name, t_rel)
+                rows.append((t_rel, f_des, np.nan, f_true, 0.0))
+                break
+            hist.append((t_rel, f_est))
+            while len(hist) > 1 and t_rel - hist[0][0] > safety.rate_window_s + 1e-9:
+                hist.pop(0)
+            rate = 0.0 if len(hist) < 2 else (f_est - hist[0][1]) / (t_rel - hist[0][0])
+            predicted = f_est + (max(rate, 0.0) * (T + safety.frame_latency_s)
+                                 if safety.lookahead else 0.0)
+            if f_est > safety.ceiling_N or predicted > safety.ceiling_N:
+                reason = "ceiling"
+                log.error("%s: estimate %.3f N (predicted %.3f N) above the %.3f N ceiling at "
+                          "t=%.3f s: retracting", name, f_est, predicted, safety.ceiling_N, t_rel)
+                rows.append((t_rel, f_des, f_est, f_true, 0.0))
+                break
+            u = ctrl.update(f_des, f_est)
+            u = float(max(-255.0, min(255.0, u)))
+            duty = int(round(u))
+            iters.append(time.perf_counter() - w0)
+            try:
+                motor.set_pwm(duty)
+            except LinkLostError as exc:
+                reason = "link_lost"
+                log.error("%s: link to the motor lost at t=%.3f s (%s)", name, t_rel, exc)
+                rows.append((t_rel, f_des, f_est, f_true, np.nan))
+                break
+            rows.append((t_rel, f_des, f_est, f_true, float(duty)))
+            if bar is not None:
+                bar.update(1)
+        if reason != "completed":
+            t_stop = rows[-1][0] if rows else 0.0
+            rows += _retract(rig, estimator, safety, t0, reason, have_estimate, name)
+        else:
+            try:
+                motor.stop()
+            except DeviceError as exc:
+                log.error("%s: could not stop the motor at the end (%s)", name, exc)
+    finally:
+        if bar is not None:
+            bar.close()
+        if heartbeat is not None and heartbeat[0] > 0:
+            rig.heartbeat.stop()
+    arr = np.array(rows, float).reshape(-1, 5)
+    twin = getattr(rig, "twin", None)
+    truth_t = truth_f = np.zeros(0)
+    if twin is not None:
+        tt = np.asarray(twin.truth_t_s)
+        sel = tt >= t0 - 1e-9
+        truth_t = tt[sel] - t0
+        truth_f = twin.truth_magnitudes_N()[sel]
+    cfg = {"pd": asdict(pd), "safety": asdict(safety),
+           "reference": {"kind": reference.kind, "duration_s": reference.duration_s,
+                         **reference.params},
+           "heartbeat": None if heartbeat is None else {"amplitude_m": heartbeat[0],
+                                                        "rate_hz": heartbeat[1]},
+           "rig": asdict(rig.config) if getattr(rig, "config", None) is not None
+           and hasattr(rig.config, "__dataclass_fields__") else None,
+           "backend": getattr(rig, "backend", "?")}
+    res = ControlResult(name, arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4], cfg,
+                        int(seed), reason, t_stop, truth_t, truth_f, time.perf_counter() - wall0,
+                        np.asarray(iters))
+    if reason != "completed":
+        log.warning("%s: stopped by %s at t=%.3f s", name, reason, t_stop)
+    return res
+
+
+def _retract(rig, estimator, safety: SafetyConfig, t0: float, reason: str,
+             have_estimate: bool, name: str) -> list[tuple]:
+    """Drive the catheter out after a trip; return the log rows of the retraction."""
+    from ..vision import CatheterNotFoundError
+
+    clock, motor = rig.clock, rig.motor
+    rows: list[tuple] = []
+    dt = 1 / 30
+    if reason == "link_lost":
+        # the motor cannot be commanded; the firmware watchdog stops it
+        try:
+            motor.stop()
+        except DeviceError:
+            log.error("%s: motor unreachable; relying on the firmware watchdog", name)
+        waited = 0.0
+        while waited < safety.watchdog_wait_s:
+            clock.sleep(dt)
+            waited += dt
+            rows.append((clock.now_s() - t0, np.nan, np.nan, _true_force(rig), np.nan))
+        return rows
+    try:
+        motor.set_pwm(-safety.retract_pwm)
+    except DeviceError as exc:
+        log.error("%s: could not retract (%s)", name, exc)
+        return rows
+    t_start = clock.now_s()
+    below, released_at = 0, None
+    while True:
+        clock.sleep(dt)
+        t = clock.now_s()
+        try:
+            motor.set_pwm(-safety.retract_pwm)  # keep the firmware watchdog fed
+        except DeviceError as exc:
+            log.error("%s: retract command failed (%s)", name, exc)
+            break
+        f_est = np.nan
+        if have_estimate:
+            try:
+                f_est = float(np.hypot(*np.asarray(estimator.predict(rig.camera.grab()), float)))
+            except (CatheterNotFoundError, DeviceError, ValueError):
+                f_est = np.nan
+        rows.append((t - t0, np.nan, f_est, _true_force(rig), -float(safety.retract_pwm)))
+        if have_estimate and math.isfinite(f_est) and f_est < safety.release_N:
+            below += 1
+            if below >= safety.release_frames and released_at is None:
+                released_at = t
+        else:
+            below = 0
+        if released_at is not None and t - released_at >= safety.retract_margin_s:
+            break
+        if t - t_start >= safety.retract_blind_s:
+            break
+    try:
+        motor.stop()
+    except DeviceError as exc:
+        log.error("%s: could not stop the motor after retracting (%s)", name, exc)
+    for _ in range(9):  # let the motor spin down (~6 time constants), logging the truth
+        clock.sleep(dt)
+        rows.append((clock.now_s() - t0, np.nan, np.nan, _true_force(rig), 0.0))
+    log.info("%s: retracted for %.2f s and stopped the motor", name, clock.now_s() - t_start)
+    return rows

@@ -1,0 +1,541 @@
+"""Digital twin of the chapter-4 manipulator: insertion motor, heartbeat surface, camera, clock.
+
+Geometry (base frame = the bending plane of the data-set rig, metres): the deflectable shaft is
+clamped at ``(0, 0)`` with tangent ``+x``. Insertion advances the clamp along ``+x`` toward a
+tissue surface; in the base frame the surface therefore approaches the base along ``(−1, 0)``.
+The surface is a :class:`cflab.sim.catheter.ContactFace` with the data set's face angle (normal
+``contact.face_angle_deg`` from ``+y`` toward ``−x``) and friction ``contact.mu``, travel
+direction ``(−1, 0)``, and ``initial_gap_m`` (along ``x``) ahead of the unloaded tip at
+insertion 0. The face's stage coordinate is
+
+.. math:: p = x_\\mathrm{ins} + s_\\mathrm{hb}(t) - \\delta_\\mathrm{surf},
+
+the insertion ``x_ins`` plus the heartbeat displacement ``s_hb`` (toward the base), minus the
+surface's own compliance: a spring of stiffness ``k`` in series along the normal gives way by
+``F_n / k`` along the normal, i.e. ``δ = F_n / (k (d·n))`` along the travel direction ``d``
+(solved by a secant iteration; ``surface_stiffness_N_per_m=None`` is a rigid surface). The tip
+force comes from the same :class:`RodContactSolver` as the data-set rig, so an estimator trained
+on that data set applies; frames are rendered in the base frame by the same
+:class:`cflab.sim.render.RigRenderer` (the camera keeps the data set's view of the shaft base).
+
+Insertion motor (geared DC, 130 RPM no-load, lead screw): the signed command ``u ∈ [−255, 255]``
+is carried as the H-bridge's DIR pin = ``sign(u)`` (positive = insert) and PWM duty = ``|u|``
+(0…255, the thesis's range). Speed follows a first-order lag (``motor_time_constant_s``) toward
+``v_max · max(|u| − dead_band, 0) / (255 − dead_band) · sign(u)`` with ``v_max = rpm/60 · lead``;
+commands take effect ``command_latency_s`` after they are sent (the serial link) and a firmware
+watchdog stops the motor if no command arrives for ``watchdog_s``. End stops bound the travel.
+
+Timing: motor and surface are integrated with a fixed step ``physics_dt_s`` (1 ms); the rod is
+solved once per camera frame (``camera_fps``) at the frame's exposure time, and the frame the
+camera delivers at time ``t`` is the one exposed ``frame_latency_frames`` frames earlier. The
+true force is known at every frame time (:attr:`ManipulatorTwin.truth_t_s`,
+:attr:`~ManipulatorTwin.truth_force_N`); the controller never sees it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..config import RigConfig
+from ..devices import DeviceError, LinkLostError
+from .catheter import ContactFace, RodContactSolver
+
+__all__ = ["ManipulatorConfig", "ManipulatorTwin", "ManipulatorRig", "TwinInsertionMotor",
+           "TwinHeartbeat", "ManipulatorClock", "ManipulatorCamera", "open_manipulator_twin",
+           "heartbeat_waveform", "WAVEFORMS"]
+
+log = logging.getLogger(__name__)
+
+WAVEFORMS = ("sine", "cardiac")
+
+STREAM_CAMERA = 12
+
+
+def _pos(name: str, v: Any) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        raise ValueError(f"manipulator.{name} must be a finite number > 0, got {v!r}")
+
+
+def _nonneg(name: str, v: Any) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+        raise ValueError(f"manipulator.{name} must be a finite number >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class ManipulatorConfig:
+    """The manipulator twin's parameters (SI units).
+
+    Parameters
+    ----------
+    no_load_rpm : float
+        Gear-motor output speed at full duty (5840-31ZY: 130 RPM).
+    lead_m : float
+        Lead-screw travel per revolution (default 8 mm; the thesis does not give it).
+    motor_time_constant_s : float
+        First-order speed time constant.
+    dead_band_pwm : int
+        Duty below which the motor does not turn (static friction of the gear train).
+    travel_min_m, travel_max_m : float
+        Insertion end stops.
+    initial_gap_m : float
+        Distance along ``x`` from the unloaded tip to the surface at insertion 0.
+    surface_stiffness_N_per_m : float or None
+        Series compliance of the surface along its normal; None: rigid.
+    camera_fps : float
+        Frame rate (30 frames/s, like fluoroscopy and the C920).
+    frame_latency_frames : int
+        Frames of camera latency (the delivered frame was exposed this many frames earlier).
+    command_latency_s : float
+        Serial-link delay between sending a PWM command and the H-bridge applying it.
+    physics_dt_s : float
+        Fixed integration step of motor and surface.
+    watchdog_s : float
+        Firmware watchdog: the motor stops if no command arrives for this long.
+    render : bool
+        Render camera frames (False: the camera delivers "truth frames" ``[k, fx_N, fy_N]`` for
+        fast surrogate runs, see :class:`ManipulatorCamera`).
+    """
+
+    no_load_rpm: float = 130.0
+    lead_m: float = 0.008
+    motor_time_constant_s: float = 0.05
+    dead_band_pwm: int = 20
+    travel_min_m: float = -0.010
+    travel_max_m: float = 0.045
+    initial_gap_m: float = 0.0005
+    surface_stiffness_N_per_m: float | None = None
+    camera_fps: float = 30.0
+    frame_latency_frames: int = 1
+    command_latency_s: float = 0.005
+    physics_dt_s: float = 0.001
+    watchdog_s: float = 0.5
+    render: bool = True
+
+    def __post_init__(self) -> None:
+        for n in ("no_load_rpm", "lead_m", "motor_time_constant_s", "camera_fps", "physics_dt_s",
+                  "watchdog_s"):
+            _pos(n, getattr(self, n))
+        for n in ("initial_gap_m", "command_latency_s"):
+            _nonneg(n, getattr(self, n))
+        if isinstance(self.dead_band_pwm, bool) or not isinstance(self.dead_band_pwm, int) \
+                or not 0 <= self.dead_band_pwm < 255:
+            raise ValueError(f"manipulator.dead_band_pwm must be an integer in [0, 255), "
+                             f"got {self.dead_band_pwm!r}")
+        if isinstance(self.frame_latency_frames, bool) or not isinstance(
+                self.frame_latency_frames, int) or self.frame_latency_frames < 0:
+            raise ValueError(f"manipulator.frame_latency_frames must be an integer >= 0, "
+                             f"got {self.frame_latency_frames!r}")
+        if not self.travel_max_m > self.travel_min_m:
+            raise ValueError(f"manipulator.travel_max_m must exceed travel_min_m, got "
+                             f"{self.travel_max_m!r} <= {self.travel_min_m!r}")
+        if self.surface_stiffness_N_per_m is not None:
+            _pos("surface_stiffness_N_per_m", self.surface_stiffness_N_per_m)
+        if self.physics_dt_s > 0.5 / self.camera_fps:
+            raise ValueError(f"manipulator.physics_dt_s={self.physics_dt_s} must be at most half "
+                             f"a frame period ({0.5 / self.camera_fps:.4f} s)")
+        if not isinstance(self.render, bool):
+            raise ValueError(f"manipulator.render must be True or False, got {self.render!r}")
+
+    @property
+    def max_speed_m_per_s(self) -> float:
+        """No-load insertion speed at full duty, m/s (130 RPM × 8 mm = 17.3 mm/s)."""
+        return self.no_load_rpm / 60.0 * self.lead_m
+
+    @property
+    def frame_period_s(self) -> float:
+        """Camera frame period, s."""
+        return 1.0 / self.camera_fps
+
+
+def heartbeat_waveform(kind: str, phase: np.ndarray | float) -> np.ndarray | float:
+    """Unit heartbeat waveform of the cycle phase ``phase`` (cycles; 1 = one beat).
+
+    ``"sine"``: ``sin(2π φ)``, in [−1, 1]. ``"cardiac"``: a cardiac-like beat in [0, 1], zero
+    at rest — a fast systolic contraction (raised-cosine pulse over the first 35 % of the
+    cycle, peak 1) and a small diastolic bump (peak 0.5 over 45–75 %).
+    """
+    if kind not in WAVEFORMS:
+        raise ValueError(f"heartbeat waveform must be one of {WAVEFORMS}, got {kind!r}")
+    ph = np.mod(phase, 1.0)
+    if kind == "sine":
+        return np.sin(2 * np.pi * ph)
+    sys_ = np.where(ph < 0.35, 0.5 * (1 - np.cos(2 * np.pi * ph / 0.35)), 0.0)
+    dia = np.where((ph > 0.45) & (ph < 0.75), 0.25 * (1 - np.cos(2 * np.pi * (ph - 0.45) / 0.3)),
+                   0.0)
+    return sys_ + dia
+
+
+class ManipulatorTwin:
+    """Physical state of the manipulator twin (insertion, surface, rod, frames).
+
+    Parameters
+    ----------
+    config : ManipulatorConfig, optional
+    rig_config : RigConfig, optional
+        Catheter, contact face, camera: the data-set rig's (so the estimator applies).
+    seed : int
+        Seeds the rendered scene and the per-frame noise (``default_rng([seed, stream, k])``).
+
+    Attributes
+    ----------
+    insertion_m, speed_m_per_s : float
+        Insertion position and speed.
+    truth_t_s, truth_force_N : list
+        Frame times and the true tip force (2,) at each (the rod is solved once per frame).
+    """
+
+    def __init__(self, config: ManipulatorConfig | None = None,
+                 rig_config: RigConfig | None = None, seed: int = 0) -> None:
+        self.config = config or ManipulatorConfig()
+        self.rig_config = rig_config or RigConfig()
+        self.seed = int(seed)
+        cat, con = self.rig_config.catheter, self.rig_config.contact
+        a = np.deg2rad(con.face_angle_deg)
+        normal = np.array([-np.sin(a), np.cos(a)])
+        origin = np.array([cat.length_m + self.config.initial_gap_m, 0.0])
+        self.face = ContactFace(normal=tuple(normal), origin_m=tuple(origin), direction=(-1.0, 0.0),
+                                mu=con.mu)
+        self._dn = float(np.dot(self.face.unit_normal, self.face.unit_direction))
+        self.solver = RodContactSolver(cat.length_m, cat.ei_Nm2, self.face,
+                                       stiffening_m=cat.stiffening_m)
+        self.renderer = None
+        if self.config.render:
+            from .render import RigRenderer
+            from .twin import scene_config
+
+            self.renderer = RigRenderer(scene_config(self.rig_config), seed=self.seed)
+        self.t_s = 0.0
+        self.insertion_m = 0.0
+        self.speed_m_per_s = 0.0
+        self.duty = 0  # signed duty applied by the H-bridge
+        self._pending: deque = deque()  # (t_apply_s, duty)
+        self._last_cmd_s = 0.0
+        self.watchdog_tripped = False
+        # heartbeat
+        self.hb_amplitude_m = 0.0
+        self.hb_rate_hz = 0.0
+        self.hb_waveform = "sine"
+        self._hb_t0 = 0.0
+        self.surface_m = 0.0
+        # rod and frames
+        self._state = self.solver.initial_state()
+        self._slope = 0.01 / 1e-3  # dF_n/dp initial guess for the compliance iteration, N/m
+        self.stage_m = 0.0
+        self.force_N = np.zeros(2)
+        self.truth_t_s: list[float] = []
+        self.truth_force_N: list[np.ndarray] = []
+        self._frames: deque = deque(maxlen=8)  # (k, t_s, centreline, face_point, force)
+        self._frame_k = -1
+        self._solve_frame(0)
+
+    # ------------------------------------------------------------------ mechanics
+    @property
+    def force_magnitude_N(self) -> float:
+        """|F| of the latest solve, N."""
+        return float(np.hypot(*self.force_N))
+
+    def _solve_rod(self, p_m: float):
+        k = self.config.surface_stiffness_N_per_m
+        n = self.face.unit_normal
+        if k is None:
+            res = self.solver.step(p_m, self._state)
+        else:
+            c = 1.0 / (k * self._dn)
+            p_eff = self.stage_m if self.stage_m <= p_m else p_m
+            res = None
+            for _ in range(8):
+                res = self.solver.step(p_eff, self._state)
+                fn = max(float(n @ res.force_on_tip_N), 0.0)
+                r = p_m - p_eff - c * fn
+                if abs(r) < 1e-8:
+                    break
+                p_eff += r / (1.0 + c * max(self._slope, 0.0))
+            fn_new = max(float(n @ res.force_on_tip_N), 0.0)
+            if abs(p_eff - self.stage_m) > 1e-6 and fn_new > 0:
+                self._slope = max((fn_new - max(float(n @ self.force_N), 0.0))
+                                  / (p_eff - self.stage_m), 0.0)
+            p_m = p_eff
+        self._state = res.state
+        self.stage_m = p_m
+        self.force_N = np.asarray(res.force_on_tip_N, dtype=float)
+        return res
+
+    def _face_point_m(self) -> np.ndarray:
+        cat, con = self.rig_config.catheter, self.rig_config.contact
+        return (self.face.point_m(self.stage_m) - cat.diameter_m / 2 * self.face.unit_normal
+                + con.face_centre_offset_m * self.face.unit_tangent)
+
+    def _solve_frame(self, k: int) -> None:
+        res = self._solve_rod(self.insertion_m + self.surface_m)
+        self._frame_k = k
+        self.truth_t_s.append(self.t_s)
+        self.truth_force_N.append(self.force_N.copy())
+        self._frames.append((k, self.t_s, res.centreline_m, self._face_point_m(),
+                             self.force_N.copy()))
+
+    def _surface_at(self, t_s: float) -> float:
+        if self.hb_amplitude_m == 0.0 or self.hb_rate_hz == 0.0:
+            return 0.0
+        return float(self.hb_amplitude_m * heartbeat_waveform(
+            self.hb_waveform, (t_s - self._hb_t0) * self.hb_rate_hz))
+
+    def _target_speed(self, duty: int) -> float:
+        c = self.config
+        mag = abs(duty)
+        if mag <= c.dead_band_pwm:
+            return 0.0
+        return math.copysign(c.max_speed_m_per_s * (mag - c.dead_band_pwm)
+                             / (255 - c.dead_band_pwm), duty)
+
+    def advance(self, dt_s: float) -> None:
+        """Integrate motor, surface and rod for ``dt_s`` seconds of simulated time."""
+        if dt_s < 0:
+            raise ValueError(f"dt_s must be >= 0, got {dt_s}")
+        c = self.config
+        t_end = self.t_s + dt_s
+        alpha = 1.0 - math.exp(-c.physics_dt_s / c.motor_time_constant_s)
+        fps = c.camera_fps
+        while self.t_s < t_end - 1e-12:
+            h = min(c.physics_dt_s, t_end - self.t_s)
+            while self._pending and self._pending[0][0] <= self.t_s + 1e-12:
+                self.duty = self._pending.popleft()[1]
+            if self.duty != 0 and self.t_s - self._last_cmd_s > c.watchdog_s:
+                log.warning("manipulator twin: firmware watchdog stopped the motor at t=%.3f s",
+                            self.t_s)
+                self.duty = 0
+                self.watchdog_tripped = True
+            a = alpha if h == c.physics_dt_s else 1.0 - math.exp(-h / c.motor_time_constant_s)
+            self.speed_m_per_s += (self._target_speed(self.duty) - self.speed_m_per_s) * a
+            x = self.insertion_m + self.speed_m_per_s * h
+            if x >= c.travel_max_m or x <= c.travel_min_m:
+                x = min(max(x, c.travel_min_m), c.travel_max_m)
+                self.speed_m_per_s = 0.0
+            self.insertion_m = x
+            self.t_s += h
+            self.surface_m = self._surface_at(self.t_s)
+            k = int(math.floor(self.t_s * fps + 1e-9))
+            if k > self._frame_k:
+                self._solve_frame(k)
+
+    def command(self, duty: int) -> None:
+        """Send a signed duty over the link (applied after ``command_latency_s``)."""
+        self._last_cmd_s = self.t_s
+        self._pending.append((self.t_s + self.config.command_latency_s, int(duty)))
+
+    def delivered_frame(self) -> tuple:
+        """The frame the camera delivers now: ``(k, t_s, centreline, face_point, force)``."""
+        k = self._frame_k - self.config.frame_latency_frames
+        for f in reversed(self._frames):
+            if f[0] <= k:
+                return f
+        return self._frames[0]
+
+    def render_frame(self, frame: tuple) -> np.ndarray:
+        """Render a stored frame (noise keyed by its index); truth frame when not rendering."""
+        k, _t, centreline, face_point, force = frame
+        if self.renderer is None:
+            return np.array([float(k), force[0], force[1]])
+        rng = np.random.default_rng([self.seed, STREAM_CAMERA, int(k)])
+        return self.renderer.render(centreline, face_point, self.face.unit_normal, rng)
+
+    def ground_truth(self) -> dict:
+        """True force now (from the latest frame-time solve)."""
+        f = self.force_N
+        return {"fx_true_N": float(f[0]), "fy_true_N": float(f[1]),
+                "f_true_N": float(np.hypot(*f)), "insertion_m": self.insertion_m,
+                "surface_m": self.surface_m, "contact": self._state.mode}
+
+    def truth_magnitudes_N(self) -> np.ndarray:
+        """|F| at every frame time so far, N."""
+        return np.hypot(*np.asarray(self.truth_force_N).T) if self.truth_force_N else np.zeros(0)
+
+    def max_force_rate_N_per_s(self, force_N: float, *, dx_m: float = 5e-4) -> float:
+        """Largest |F| rate the motor allows at ``force_N`` on the still, rigid-or-compliant
+        surface: ``v_max · d|F|/dx_ins``, N/s (evaluated by a fresh quasi-static sweep)."""
+        tw = ManipulatorTwin(ManipulatorConfig(**{**self.config.__dict__, "render": False}),
+                             self.rig_config, self.seed)
+        prev_x, prev_f = 0.0, 0.0
+        x = 0.0
+        while x < self.config.travel_max_m:
+            x += dx_m
+            tw.insertion_m = x
+            tw._solve_rod(x)
+            f = tw.force_magnitude_N
+            if f >= force_N and f > prev_f:
+                return self.config.max_speed_m_per_s * (f - prev_f) / (x - prev_x)
+            prev_x, prev_f = x, f
+        return float("nan")
+
+
+# ---------------------------------------------------------------------- devices
+class TwinInsertionMotor:
+    """:class:`cflab.devices.InsertionMotor` of the twin: DIR = sign, PWM = |duty| (clamped).
+
+    ``fail_after_commands`` injects a lost link: the n-th and later commands raise
+    :class:`LinkLostError` (and never reach the H-bridge; the watchdog then stops the motor).
+    """
+
+    def __init__(self, twin: ManipulatorTwin) -> None:
+        self.twin = twin
+        self.commands = 0
+        self.fail_after_commands: int | None = None
+        self.last_pwm = 0
+
+    def _link(self) -> None:
+        self.commands += 1
+        if self.fail_after_commands is not None and self.commands > self.fail_after_commands:
+            raise LinkLostError("insertion motor: serial link lost (no acknowledge)")
+
+    def set_pwm(self, pwm: int) -> None:
+        """Command a signed duty −255…255 (clamped); positive inserts."""
+        self._link()
+        duty = int(max(-255, min(255, int(round(float(pwm))))))
+        self.last_pwm = duty
+        self.twin.command(duty)
+
+    def stop(self) -> None:
+        """Duty 0."""
+        self._link()
+        self.last_pwm = 0
+        self.twin.command(0)
+
+    @property
+    def direction(self) -> int:
+        """DIR pin of the last command: 1 insert, 0 retract (duty 0 keeps 1)."""
+        return 0 if self.last_pwm < 0 else 1
+
+
+class TwinHeartbeat:
+    """:class:`cflab.devices.Heartbeat` of the twin: moves the surface along the insertion axis."""
+
+    def __init__(self, twin: ManipulatorTwin, waveform: str = "sine") -> None:
+        if waveform not in WAVEFORMS:
+            raise ValueError(f"heartbeat waveform must be one of {WAVEFORMS}, got {waveform!r}")
+        self.twin = twin
+        self.waveform = waveform
+
+    def start(self, amplitude_m: float, rate_hz: float) -> None:
+        """Oscillate with amplitude ``amplitude_m`` (zero-to-peak, m) at ``rate_hz`` (Hz)."""
+        _nonneg("heartbeat amplitude_m", amplitude_m)
+        _nonneg("heartbeat rate_hz", rate_hz)
+        self.twin.hb_amplitude_m = float(amplitude_m)
+        self.twin.hb_rate_hz = float(rate_hz)
+        self.twin.hb_waveform = self.waveform
+        self.twin._hb_t0 = self.twin.t_s
+
+    def stop(self) -> None:
+        """Hold the surface at rest."""
+        self.twin.hb_amplitude_m = 0.0
+
+
+class ManipulatorClock:
+    """Simulated clock: :meth:`sleep` integrates the twin's physics."""
+
+    def __init__(self, twin: ManipulatorTwin) -> None:
+        self.twin = twin
+
+    def now_s(self) -> float:
+        return self.twin.t_s
+
+    def sleep(self, dt_s: float) -> None:
+        if dt_s < 0:
+            raise ValueError(f"sleep duration must be >= 0, got {dt_s}")
+        self.twin.advance(dt_s)
+
+
+class ManipulatorCamera:
+    """:class:`cflab.devices.Camera` of the twin: the latest delivered frame (one frame late).
+
+    Fault injection: ``freeze_after_s`` makes it return the same frame from then on;
+    ``fail_after_s`` makes :meth:`grab` raise :class:`cflab.devices.DeviceError`;
+    ``hide_catheter_after_s`` renders frames without the catheter (a lost catheter).
+    """
+
+    def __init__(self, twin: ManipulatorTwin) -> None:
+        self.twin = twin
+        self.freeze_after_s: float | None = None
+        self.fail_after_s: float | None = None
+        self.hide_catheter_after_s: float | None = None
+        self._frozen: np.ndarray | None = None
+        self._cache: tuple[int, np.ndarray] | None = None
+        rc = twin.rig_config.camera
+        self._size = (rc.width_px, rc.height_px)
+
+    @property
+    def frame_size(self) -> tuple[int, int]:
+        return self._size
+
+    def grab(self) -> np.ndarray:
+        t = self.twin.t_s
+        if self.fail_after_s is not None and t >= self.fail_after_s:
+            raise DeviceError("camera: no frame (capture timed out)")
+        if self._frozen is not None:
+            return self._frozen
+        frame = self.twin.delivered_frame()
+        if self._cache is not None and self._cache[0] == frame[0]:
+            img = self._cache[1]
+        else:
+            if self.hide_catheter_after_s is not None and t >= self.hide_catheter_after_s:
+                k, ft, _cl, fp, f = frame
+                far = np.array([[-1.0, -1.0], [-1.0 - 0.065, -1.0]])  # out of view
+                img = self.twin.render_frame((k, ft, far, fp, np.full(2, np.nan)))
+            else:
+                img = self.twin.render_frame(frame)
+            self._cache = (frame[0], img)
+        if self.freeze_after_s is not None and t >= self.freeze_after_s:
+            self._frozen = img
+        return img
+
+
+@dataclass
+class ManipulatorRig:
+    """The chapter-4 bench as the control loop sees it.
+
+    Attributes
+    ----------
+    backend : str
+        ``"twin"`` or ``"hardware"``.
+    camera, motor, heartbeat, clock
+        Devices implementing :mod:`cflab.devices` protocols.
+    twin : ManipulatorTwin or None
+        Ground truth (twin only).
+    """
+
+    backend: str
+    camera: Any
+    motor: Any
+    heartbeat: Any
+    clock: Any
+    twin: ManipulatorTwin | None = None
+    config: Any = None
+    _closers: list = field(default_factory=list, repr=False)
+
+    def ground_truth(self) -> dict:
+        """True quantities now (twin); ``{}`` on hardware."""
+        return self.twin.ground_truth() if self.twin is not None else {}
+
+    def close(self) -> None:
+        while self._closers:
+            self._closers.pop()()
+
+    def __enter__(self) -> "ManipulatorRig":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_manipulator_twin(config: ManipulatorConfig | None = None,
+                          rig_config: RigConfig | None = None, *, seed: int = 0,
+                          waveform: str = "sine") -> ManipulatorRig:
+    """Open the manipulator twin as a :class:`ManipulatorRig`."""
+    twin = ManipulatorTwin(config, rig_config, seed)
+    return ManipulatorRig("twin", ManipulatorCamera(twin), TwinInsertionMotor(twin),
+                          TwinHeartbeat(twin, waveform), ManipulatorClock(twin), twin, twin.config)
+

@@ -1,0 +1,63 @@
+"""PD law, metrics, references, run names, and the frame-rate-vs-100 ms comparison (quick)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cflab.control import PDConfig, PDForceController, sine_reference, step_reference
+from cflab.control.experiments import run_experiment, run_name, tune_gains
+from cflab.control.metrics import rms_error, step_metrics
+
+
+def test_pd_config_validation():
+    with pytest.raises(ValueError, match="kp_pwm_per_N"):
+        PDConfig(kp_pwm_per_N=-1)
+    with pytest.raises(ValueError, match="period_s"):
+        PDConfig(period_s=0)
+    with pytest.raises(ValueError, match="output_limit_pwm"):
+        PDConfig(output_limit_pwm=300)
+    with pytest.raises(Exception):
+        PDConfig().kp_pwm_per_N = 3  # frozen
+
+
+def test_pd_law_filtered_derivative_and_clamp():
+    c = PDForceController(PDConfig(1000, 10, period_s=0.1, derivative_filter_s=0.0))
+    assert c.update(0.2, 0.1) == pytest.approx(100.0)  # first step: P only
+    # e: 0.1 -> 0.05, de/dt = -0.5 N/s -> u = 50 - 5
+    assert c.update(0.2, 0.15) == pytest.approx(45.0)
+    f = PDForceController(PDConfig(0, 10, period_s=0.1, derivative_filter_s=0.1))
+    f.update(0.0, 0.0)
+    a = 1 - math.exp(-1)
+    assert f.update(0.1, 0.0) == pytest.approx(10 * a * 0.1 / 0.1)
+    big = PDForceController(PDConfig(1e6, 1e6))
+    assert big.update(1.0, 0.0) == 255.0 and big.update(-1.0, 0.0) == -255.0
+    with pytest.raises(ValueError):
+        big.update(float("nan"), 0.0)
+
+
+def test_step_metrics_first_order():
+    t = np.linspace(0, 5, 5001)
+    y = 0.2 * (1 - np.exp(-t / 0.5))
+    m = step_metrics(t, y, 0.2)
+    assert m["rise_time_s"] == pytest.approx(0.5 * math.log(9), rel=1e-2)
+    assert m["overshoot_N"] == 0.0
+    assert m["settling_time_s"] == pytest.approx(0.5 * math.log(20), rel=1e-2)
+    y2 = 0.2 + 0.02 * np.exp(-t) * np.sin(5 * t)
+    assert step_metrics(t, y2, 0.2)["overshoot_N"] == pytest.approx(0.02 * np.max(
+        np.exp(-t) * np.sin(5 * t)), rel=1e-6)
+    assert math.isnan(step_metrics(t, 0.1 * y, 0.2)["rise_time_s"])  # never reaches 90 %
+
+
+def test_rms_and_references():
+    r = rms_error([1, 1, 1, 1], [0, 2, 0, 2])
+    assert r["rms_N"] == 1.0 and r["std_N"] == 0.0
+    s = sine_reference(1.0, 0.2, 0.2, duration_s=4, ramp_s=1)
+    assert s(0.5) == 0.2 and s(1.25) == pytest.approx(0.3)
+    assert step_reference(0.2)(0.0) == 0.2
+    assert run_name("sine_1hz", 1 / 30, True) == "sine_1hz_33ms_beating"
+    assert run_name("step", 0.1) == "step_100ms"
+
+
