@@ -12,12 +12,15 @@ from __future__ import annotations
 import logging
 import os
 import time
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
+
+from sklearn.exceptions import ConvergenceWarning
 
 from .configs import TABLE_3_1, ModelConfig
 from .estimators import make_pipeline
@@ -64,6 +67,7 @@ class TrainedModel:
     wall_s: float
     seed: int
     feature_dim: int = 0
+    notes: list = field(default_factory=list)
 
 
 def train_config(config: ModelConfig, X: np.ndarray, y_N: np.ndarray, split: Split, *,
@@ -76,8 +80,14 @@ def train_config(config: ModelConfig, X: np.ndarray, y_N: np.ndarray, split: Spl
     pipe = make_pipeline(config, random_state=random_state, epochs=epochs,
                          dropout_reading=dropout_reading)
     tr, va, te = split.train, split.val, split.test
+    notes = []
     if config.method == "SVR":
-        pipe.fit(X[tr], y_N[tr])
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", ConvergenceWarning)
+            pipe.fit(X[tr], y_N[tr])
+        if any(issubclass(w.category, ConvergenceWarning) for w in caught):
+            it = pipe.named_steps["model"].estimator.max_iter
+            notes.append(f"liblinear did not converge within {it} iterations")
         history = {}
     else:
         scaler = pipe.named_steps["scale"].fit(X[tr])
@@ -88,7 +98,7 @@ def train_config(config: ModelConfig, X: np.ndarray, y_N: np.ndarray, split: Spl
     truth = None if y_true_N is None else np.asarray(y_true_N, float)[te]
     res = TrainedModel(config, pipe, split, force_metrics(y_N[te], pred),
                        None if truth is None else force_metrics(truth, pred), history,
-                       y_N[te], pred, truth, wall, int(random_state), X.shape[1])
+                       y_N[te], pred, truth, wall, int(random_state), X.shape[1], notes)
     log.info("%s: test MAE %.4f N, R2 %.3f (%.1f s)", config.name, res.metrics["mae_N"]["mean"],
              res.metrics["r2"]["mean"], wall)
     return res
@@ -127,7 +137,9 @@ class Table31Result:
                    "mae_N": r.metrics["mae_N"]["mean"], "mse_N2": r.metrics["mse_N2"]["mean"],
                    "r2": r.metrics["r2"]["mean"],
                    "thesis_mae_N": c.thesis.get("mae_N"), "thesis_mse_N2": c.thesis.get("mse_N2"),
-                   "thesis_r2": c.thesis.get("r2"), "train_s": r.wall_s}
+                   "thesis_r2": c.thesis.get("r2"), "train_s": r.wall_s,
+                   "epochs_run": len(r.history.get("loss", [])) or None,
+                   "notes": "; ".join(r.notes)}
             if r.metrics_true is not None:
                 rec["mae_true_N"] = r.metrics_true["mae_N"]["mean"]
                 rec["r2_true"] = r.metrics_true["r2"]["mean"]
@@ -159,6 +171,9 @@ class Table31Result:
         md = (f"Table 3.1 reproduced on {'the digital twin' if self.dataset_fingerprint else 'data'}"
               f" (seed {self.seed}{'' if self.epochs is None else f', {self.epochs} epochs'}). "
               "Thesis columns are quoted from the thesis.\n\n" + self.to_markdown())
+        notes = [f"- row {r.config.no}: {n}" for r in self.rows for n in r.notes]
+        if notes:
+            md += "\nNotes:\n" + "\n".join(notes) + "\n"
         md_path.write_text(md, encoding="utf-8")
         return csv_path, md_path
 
