@@ -237,16 +237,25 @@ def table_3_1_findings(result: Table31Result) -> list[str]:
         return all(n in df.index for n in nos)
 
     if have(1, 2):
-        holds = df.loc[2, "mae_N"] <= df.loc[1, "mae_N"] * 1.05
+        ratio = df.loc[2, "mae_N"] / df.loc[1, "mae_N"]
+        holds = ratio <= 1.10
         out.append(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: shallow ANN (MAE "
                    f"{df.loc[2, 'mae_N']:.4f} N) matches or beats the 9-layer DNN "
-                   f"({df.loc[1, 'mae_N']:.4f} N) [within 5 %].")
+                   f"({df.loc[1, 'mae_N']:.4f} N): ratio {ratio:.2f} (rule: 'matches' = within "
+                   "10 %; the thesis's own rows differ by 9 %).")
     if have(2, 5, 7):
         r2 = df.loc[[5, 7], "r2"]
-        holds = bool((r2 < 0.5 * df.loc[2, "r2"]).all())
-        out.append(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: dropout variants fail to converge "
-                   f"(R² rows 5, 7: {r2.iloc[0]:.3f}, {r2.iloc[1]:.3f} vs plain ANN "
-                   f"{df.loc[2, 'r2']:.3f}).")
+        mae_ratio = (df.loc[[5, 7], "mae_N"] / df.loc[2, "mae_N"]).to_numpy()
+        if bool((r2 < 0.5 * df.loc[2, "r2"]).all()):
+            verdict = "HOLDS"
+        elif bool((mae_ratio >= 3).all()):
+            verdict = "PARTLY HOLDS (they degrade badly but still learn)"
+        else:
+            verdict = "DOES NOT HOLD"
+        out.append(f"{verdict}: dropout variants fail to converge (R² rows 5, 7: "
+                   f"{r2.iloc[0]:.3f}, {r2.iloc[1]:.3f} vs plain ANN {df.loc[2, 'r2']:.3f}; MAE "
+                   f"{mae_ratio[0]:.1f}x and {mae_ratio[1]:.1f}x the plain ANN's; rule: 'fail' = "
+                   "R² below half the plain ANN's).")
     if have(8, 9, 10):
         m = df.loc[[8, 9, 10], "mae_N"].to_numpy()
         holds = bool(m[0] >= m[1] >= m[2])
