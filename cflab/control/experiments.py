@@ -87,6 +87,9 @@ def run_metrics(res: ControlResult, reference: Reference) -> dict:
          "period_s": res.config["pd"]["period_s"], "kp_pwm_per_N": res.config["pd"]["kp_pwm_per_N"],
          "kd_pwm_s_per_N": res.config["pd"]["kd_pwm_s_per_N"], "stop_reason": res.stop_reason,
          "beating": res.config["heartbeat"] is not None, "n_ticks": int(ok.sum()),
+         "estimator_error_rms_N": rms_error(res.f_true_N[ok], res.f_estimated_N[ok])["rms_N"],
+         "estimator_bias_N": float(np.nanmean(res.f_estimated_N[ok] - res.f_true_N[ok]))
+         if ok.any() else float("nan"),
          "max_true_N": float(np.nanmax(res.truth_f_N)) if res.truth_f_N.size else float("nan"),
          "wall_s": res.wall_s}
     if reference.kind == "step":
