@@ -23,11 +23,6 @@ def test_devices_implement_protocols():
     assert rig.backend == "twin" and rig.camera.frame_size == (640, 480)
 
 
-def test_hardware_backend_not_available_yet():
-    with pytest.raises(NotImplementedError, match="hardware backend"):
-        open_rig(backend="hardware")
-
-
 def test_stage_steps_and_limits():
     rig = open_rig()
     st = rig.stage

@@ -1,0 +1,304 @@
+"""The rig camera through OpenCV (a Logitech C920 at 640×480), plus file and folder sources.
+
+:class:`OpenCVCamera` opens a device index, a device path / stream URL, or a video file with
+``cv2.VideoCapture(source, cv2.CAP_ANY)``. Frame semantics:
+
+* **live sources** (an index, ``/dev/video*``, a URL): a background thread grabs continuously
+  and keeps only the newest frame; :meth:`OpenCVCamera.grab` returns the first frame that
+  arrived *after* the previous ``grab`` (waiting for it), so the control loop never sees a stale
+  frame from the driver's buffer, nor the same frame twice;
+* **video files**: read sequentially, one file frame per ``grab()`` (the file's frame rate is
+  not honoured: the loops pace themselves); at the end, ``loop`` restarts, else
+  :class:`CameraError`.
+
+:class:`ImageFolderCamera` serves the images of a folder in name order, the same way as files.
+Both return 8-bit grey frames like the twin (``grey=False``: BGR), of the configured size
+(another size is an error), optionally undistorted with a :class:`CameraCalibration` (with
+:func:`cflab.vision.calibration.undistort`, the same as the vision code).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..config import CameraDeviceConfig
+from ..devices import DeviceError
+
+__all__ = ["CameraError", "OpenCVCamera", "ImageFolderCamera", "open_camera", "IMAGE_SUFFIXES"]
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm")
+
+
+class CameraError(DeviceError):
+    """The camera (device, file or folder, named in the message) cannot be opened or gives no frames."""
+
+
+class _Postprocess:
+    """Size check, grey conversion and undistortion shared by the sources."""
+
+    def __init__(self, name: str, size: tuple[int, int], grey: bool, calibration) -> None:
+        self.name, self.size, self.grey = name, size, grey
+        self.calibration = calibration
+
+    def __call__(self, frame: np.ndarray) -> np.ndarray:
+        h, w = frame.shape[:2]
+        if (w, h) != self.size:
+            raise CameraError(f"{self.name}: frames are {w}x{h} px, expected "
+                              f"{self.size[0]}x{self.size[1]} px (set width_px/height_px)")
+        if frame.dtype != np.uint8:
+            raise CameraError(f"{self.name}: frames are {frame.dtype}, expected 8-bit")
+        if self.grey and frame.ndim == 3:
+            frame = cv2.cvtColor(frame, cv2.COLOR_BGRA2GRAY if frame.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+        elif not self.grey and frame.ndim == 2:
+            frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+        if self.calibration is not None:
+            from ..vision.calibration import undistort
+
+            frame = undistort(frame, self.calibration)
+        return frame
+
+
+def _is_live(source: int | str) -> bool:
+    if isinstance(source, int):
+        return True
+    s = str(source)
+    return s.startswith("/dev/") or "://" in s
+
+
+class OpenCVCamera:
+    """A :class:`cflab.devices.Camera` on ``cv2.VideoCapture``.
+
+    Parameters
+    ----------
+    source : int or str
+        Device index, device path, stream URL or video file.
+    width_px, height_px : int
+        Frame size requested from a device and required of every frame.
+    exposure : float or None
+        Fixed exposure (``CAP_PROP_EXPOSURE``, driver units) with auto exposure off; ``None``
+        leaves auto exposure on.
+    calibration : CameraCalibration or CameraModel, optional
+        Undistort every frame with it.
+    grey : bool
+        Return grey (H, W) frames; ``False``: BGR (H, W, 3).
+    loop : bool
+        Video files: restart at the end instead of raising.
+    open_timeout_s : float
+        Wait this long for the first frame.
+    latest : bool or None
+        Use the latest-frame grab thread; default: for live sources only.
+    """
+
+    def __init__(self, source: int | str, *, width_px: int = 640, height_px: int = 480,
+                 exposure: float | None = None, calibration=None, grey: bool = True,
+                 loop: bool = False, open_timeout_s: float = 3.0, latest: bool | None = None) -> None:
+        self.source = source
+        self.name = f"camera {source}" if isinstance(source, int) else f"camera '{source}'"
+        self._size = (int(width_px), int(height_px))
+        self.loop = loop
+        self.timeout_s = float(open_timeout_s)
+        self.latest = _is_live(source) if latest is None else bool(latest)
+        if not isinstance(source, int) and not _is_live(source) and not Path(source).is_file():
+            raise CameraError(f"{self.name}: no such video file")
+        self._cap = cv2.VideoCapture(source, cv2.CAP_ANY)
+        if not self._cap.isOpened():
+            self._cap.release()
+            raise CameraError(f"{self.name}: cannot open (no such device, busy, or an unsupported "
+                              "format for this OpenCV build)")
+        if _is_live(source):
+            self._cap.set(cv2.CAP_PROP_FRAME_WIDTH, self._size[0])
+            self._cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self._size[1])
+            if exposure is not None:
+                # V4L2: 1 = manual, 3 = aperture priority (auto); DirectShow uses 0.25/0.75
+                self._cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 1)
+                self._cap.set(cv2.CAP_PROP_EXPOSURE, float(exposure))
+                log.info("%s: exposure fixed at %g (reads back %g)", self.name, exposure,
+                         self._cap.get(cv2.CAP_PROP_EXPOSURE))
+        self.fps = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        self._post = _Postprocess(self.name, self._size, grey, calibration)
+        self.frames = 0
+        self._cond = threading.Condition()
+        self._frame: np.ndarray | None = None
+        self._seq = 0
+        self._taken = 0
+        self._error: str | None = None
+        self._stop = threading.Event()
+        self._thread = None
+        if self.latest:
+            self._thread = threading.Thread(target=self._grabber, name=f"grab {source}", daemon=True)
+            self._thread.start()
+        try:
+            first = self.grab()  # fail now, with the device named, if no frames come (or bad size)
+        except CameraError:
+            self.close()
+            raise
+        self._pending = None
+        if not self.latest:  # files: the probe frame is served by the first grab()
+            self._pending, self.frames = first, 0
+        log.info("%s: %dx%d px, %s, %s", self.name, *self._size,
+                 "latest-frame thread" if self.latest else "sequential", f"{self.fps:g} fps")
+
+    @property
+    def frame_size(self) -> tuple[int, int]:
+        """(width_px, height_px)."""
+        return self._size
+
+    def _grabber(self) -> None:
+        fails = 0
+        while not self._stop.is_set():
+            ok, frame = self._cap.read()
+            if not ok:
+                fails += 1
+                if fails > 50:
+                    with self._cond:
+                        self._error = "the device stopped delivering frames"
+                        self._cond.notify_all()
+                    return
+                time.sleep(0.01)
+                continue
+            fails = 0
+            with self._cond:
+                self._frame, self._seq = frame, self._seq + 1
+                self._cond.notify_all()
+
+    def grab(self) -> np.ndarray:
+        """The next frame (see the module notes), post-processed.
+
+        Raises
+        ------
+        CameraError
+            No frame within ``open_timeout_s``, the end of a file (without ``loop``), or a
+            frame of the wrong size.
+        """
+        pending = getattr(self, "_pending", None)
+        if pending is not None:
+            self._pending = None
+            self.frames += 1
+            return pending
+        if self.latest:
+            with self._cond:
+                ok = self._cond.wait_for(lambda: self._seq > self._taken or self._error is not None
+                                         or self._stop.is_set(), timeout=self.timeout_s)
+                if self._error is not None:
+                    raise CameraError(f"{self.name}: {self._error}")
+                if not ok or self._stop.is_set():
+                    raise CameraError(f"{self.name}: no frame within {self.timeout_s:g} s")
+                frame, self._taken = self._frame, self._seq
+        else:
+            ok, frame = self._cap.read()
+            if not ok and self.loop and self.frames > 0:
+                self._cap.release()  # reopen: seeking is unreliable for some codecs
+                self._cap = cv2.VideoCapture(self.source, cv2.CAP_ANY)
+                ok, frame = self._cap.read()
+            if not ok:
+                raise CameraError(f"{self.name}: no more frames (end of the file after "
+                                  f"{self.frames} frames, or unreadable)")
+        self.frames += 1
+        return self._post(frame)
+
+    def close(self) -> None:
+        """Stop the grab thread and release the device."""
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._cap.release()
+
+    def __enter__(self) -> "OpenCVCamera":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class ImageFolderCamera:
+    """A :class:`cflab.devices.Camera` serving a folder's images in name order.
+
+    Parameters
+    ----------
+    folder : path
+    width_px, height_px, calibration, grey, loop
+        As :class:`OpenCVCamera`.
+    """
+
+    def __init__(self, folder: str | Path, *, width_px: int = 640, height_px: int = 480,
+                 calibration=None, grey: bool = True, loop: bool = False) -> None:
+        self.folder = Path(folder)
+        self.name = f"image folder '{self.folder}'"
+        if not self.folder.is_dir():
+            raise CameraError(f"{self.name}: not a folder")
+        self.files = sorted(p for p in self.folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not self.files:
+            raise CameraError(f"{self.name}: holds no images ({', '.join(IMAGE_SUFFIXES)})")
+        self._size = (int(width_px), int(height_px))
+        self._post = _Postprocess(self.name, self._size, grey, calibration)
+        self.loop = loop
+        self.frames = 0
+
+    @property
+    def frame_size(self) -> tuple[int, int]:
+        """(width_px, height_px)."""
+        return self._size
+
+    def grab(self) -> np.ndarray:
+        """The next image (see :class:`OpenCVCamera` for the post-processing)."""
+        i = self.frames
+        if i >= len(self.files):
+            if not self.loop:
+                raise CameraError(f"{self.name}: no more images (all {len(self.files)} served)")
+            i %= len(self.files)
+        path = self.files[i]
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise CameraError(f"{self.name}: cannot read {path.name}")
+        self.frames += 1
+        return self._post(img)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+def open_camera(config: CameraDeviceConfig, base_dir: str | Path = ".") -> OpenCVCamera | ImageFolderCamera:
+    """Open the camera a rig file describes (relative paths against ``base_dir``).
+
+    ``path`` empty → device ``index``; a folder → :class:`ImageFolderCamera`; anything else →
+    :class:`OpenCVCamera`. ``calibration_file`` (optional) is a ``calibration.json`` from
+    notebook 01 (:meth:`cflab.vision.calibration.CameraCalibration.load`).
+    """
+    base = Path(base_dir)
+    cal = None
+    if config.calibration_file:
+        from ..vision.calibration import CameraCalibration
+
+        cal_path = Path(config.calibration_file)
+        cal_path = cal_path if cal_path.is_absolute() else base / cal_path
+        try:
+            cal = CameraCalibration.load(cal_path)
+        except ValueError as exc:
+            raise CameraError(f"camera calibration_file: {exc}") from None
+        if tuple(cal.image_size_px) != (config.width_px, config.height_px):
+            raise CameraError(f"{cal_path}: calibrated at {cal.image_size_px[0]}x{cal.image_size_px[1]} "
+                              f"px, the camera runs at {config.width_px}x{config.height_px} px")
+    kw = dict(width_px=config.width_px, height_px=config.height_px, calibration=cal,
+              grey=config.grey, loop=config.loop)
+    if not config.path:
+        return OpenCVCamera(config.index, exposure=None if config.auto_exposure else config.exposure,
+                            open_timeout_s=config.open_timeout_s, **kw)
+    src = config.path
+    if not _is_live(src):
+        p = Path(src)
+        p = p if p.is_absolute() else base / p
+        if p.is_dir():
+            return ImageFolderCamera(p, **kw)
+        src = str(p)
+    return OpenCVCamera(src, exposure=None if config.auto_exposure else config.exposure,
+                        open_timeout_s=config.open_timeout_s, **kw)

@@ -1,0 +1,571 @@
+"""Stand-ins for the bench parts that cannot run here: a fake ``nidaqmx`` and a Dynamixel bus.
+
+* :class:`FakeNidaqmx` has the ``nidaqmx`` API surface the DAQ driver uses (``Task()`` as a
+  context manager, ``ai_channels.add_ai_voltage_chan``, ``timing.cfg_samp_clk_timing``,
+  ``in_stream``, ``read(number_of_samples_per_channel=...)`` returning list-of-lists, the
+  ``constants`` and ``errors`` modules, :class:`DaqError`/:class:`DaqReadError` with NI's
+  codes). Its volts come from a callback, or — *twin-backed* — from a wrench callback through
+  the inverse calibration, with bridge offsets, noise and 16-bit quantisation like the twin.
+* :class:`EmulatedDynamixel` answers Dynamixel Protocol 2.0 on a pty (:func:`os.openpty`) for a
+  few XL430-W250 control tables, parsing the real ``dynamixel_sdk``'s bytes (header, CRC-16,
+  byte stuffing) and replying with status packets; faults can set the hardware-error (alert)
+  bit or answer with a result error.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import select
+import threading
+import time
+import tty
+import types
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..ftsensor import FTCalibration, quantize_volts
+
+__all__ = ["FakeNidaqmx", "FakeTask", "twin_backed_volts", "EmulatedDynamixel", "ServoFaults",
+           "dxl_crc16"]
+
+log = logging.getLogger(__name__)
+
+
+# ============================================================================================
+# nidaqmx stand-in
+
+
+def _real_or_fallback():
+    """The real ``nidaqmx.constants``/``nidaqmx.errors`` if importable (no runtime needed)."""
+    try:
+        import nidaqmx.constants as constants
+        import nidaqmx.errors as errors
+        return constants, errors
+    except ImportError:  # pragma: no cover - nidaqmx is a dependency of the bench extras
+        import enum
+
+        class Error(Exception):
+            pass
+
+        class DaqError(Error):
+            def __init__(self, message, error_code, task_name=""):
+                super().__init__(f"{message}\n\nStatus Code: {error_code}")
+                self.error_code = int(error_code)
+
+        class DaqReadError(DaqError):
+            def __init__(self, message, error_code, samps_per_chan_read, task_name=""):
+                super().__init__(message, error_code, task_name)
+                self.samps_per_chan_read = samps_per_chan_read
+
+        class DaqNotFoundError(Error):
+            pass
+
+        constants = types.SimpleNamespace(
+            TerminalConfiguration=enum.Enum("TerminalConfiguration",
+                                            {"RSE": 10083, "NRSE": 10078, "DIFF": 10106,
+                                             "PSEUDO_DIFF": 12529, "DEFAULT": -1}),
+            AcquisitionType=enum.Enum("AcquisitionType", {"FINITE": 10178, "CONTINUOUS": 10123}),
+            ReadRelativeTo=enum.Enum("ReadRelativeTo", {"MOST_RECENT_SAMPLE": 10428,
+                                                        "CURRENT_READ_POSITION": 10425}))
+        errors = types.SimpleNamespace(Error=Error, DaqError=DaqError, DaqReadError=DaqReadError,
+                                       DaqNotFoundError=DaqNotFoundError)
+        return constants, errors
+
+
+_CONSTANTS, _ERRORS = _real_or_fallback()
+
+#: NI-DAQmx error codes used by the stand-in (as the real library reports them).
+ERR_PHYSICAL_CHAN_DOES_NOT_EXIST = -200170
+ERR_INVALID_DEVICE_ID = -200220
+ERR_SAMPLES_NOT_YET_AVAILABLE = -200284
+ERR_INVALID_ATTRIBUTE_VALUE = -200077
+
+
+def twin_backed_volts(wrench_source: Callable[[], np.ndarray], calibration: FTCalibration, *,
+                      seed: int = 0, noise_V: float = 0.0015, bits: int = 16,
+                      range_V: float = 10.0) -> Callable[[int], np.ndarray]:
+    """A volts source for :class:`FakeNidaqmx` that inverts ``calibration``.
+
+    Parameters
+    ----------
+    wrench_source : callable() -> ndarray (6,)
+        True wrench on the transducer (N, N·m), e.g. ``UniplanarTwin.sensor_wrench``.
+    calibration : FTCalibration
+        The matrix the driver will apply (so the driver recovers the wrench).
+    seed : int
+        Seeds the fixed bridge offsets and the noise.
+    noise_V : float
+        White noise per sample, in volts.
+
+    Returns
+    -------
+    callable(n) -> ndarray (n, 6)
+        ``n`` quantised samples of the six gauge voltages.
+    """
+    sens = np.linalg.inv(calibration.matrix)
+    rng = np.random.default_rng([seed, 11])
+    bias = rng.uniform(-0.5, 0.5, 6)
+
+    def volts(n: int) -> np.ndarray:
+        clean = sens @ np.asarray(wrench_source(), dtype=float) + bias
+        return quantize_volts(clean + rng.normal(0.0, noise_V, (n, 6)), bits, range_V)
+
+    return volts
+
+
+class _Channels:
+    def __init__(self, task: "FakeTask") -> None:
+        self._task = task
+
+    def add_ai_voltage_chan(self, physical_channel, name_to_assign_to_channel="",
+                            terminal_config=_CONSTANTS.TerminalConfiguration.DEFAULT,
+                            min_val=-5.0, max_val=5.0, units=None, custom_scale_name=""):
+        """As ``nidaqmx``: raises ``DaqError`` for an unknown device or channel, or a bad range."""
+        t = self._task
+        t._check_open()
+        fake = t._module
+        dev, _, ch = str(physical_channel).partition("/")
+        if dev not in fake.devices:
+            raise _ERRORS.DaqError(f"Device identifier is invalid.\n\nDevice Specified: {dev}",
+                                   ERR_INVALID_DEVICE_ID, t.name)
+        n_ai = fake.devices[dev]
+        limit = n_ai // 2 if terminal_config == _CONSTANTS.TerminalConfiguration.DIFF else n_ai
+        valid = {f"ai{i}" for i in range(limit)}
+        if ch not in valid:
+            raise _ERRORS.DaqError(
+                "Physical channel specified does not exist on this device.\n\n"
+                f"Physical Channel Name: {ch}\nDevice: {dev}", ERR_PHYSICAL_CHAN_DOES_NOT_EXIST, t.name)
+        if not (-10.0 <= min_val < max_val <= 10.0):
+            raise _ERRORS.DaqError(f"Requested value is not a supported value for this property "
+                                   f"(min_val={min_val}, max_val={max_val}).",
+                                   ERR_INVALID_ATTRIBUTE_VALUE, t.name)
+        t.channels.append({"physical_channel": physical_channel, "terminal_config": terminal_config,
+                           "min_val": min_val, "max_val": max_val})
+
+
+class _Timing:
+    def __init__(self, task: "FakeTask") -> None:
+        self._task = task
+
+    def cfg_samp_clk_timing(self, rate, source="", active_edge=None,
+                            sample_mode=_CONSTANTS.AcquisitionType.FINITE, samps_per_chan=1000):
+        t = self._task
+        t._check_open()
+        if not rate > 0 or rate * len(t.channels) > t._module.max_aggregate_rate_hz:
+            raise _ERRORS.DaqError(f"Sample rate {rate} Hz x {len(t.channels)} channels exceeds the "
+                                   "device's maximum.", ERR_INVALID_ATTRIBUTE_VALUE, t.name)
+        t.rate_hz, t.sample_mode, t.samps_per_chan = float(rate), sample_mode, int(samps_per_chan)
+
+
+class FakeTask:
+    """A ``nidaqmx.Task`` stand-in (see :class:`FakeNidaqmx`)."""
+
+    def __init__(self, module: "FakeNidaqmx", new_task_name: str = "") -> None:
+        self._module = module
+        self.name = new_task_name or f"_unnamedTask<{len(module.tasks)}>"
+        self.channels: list[dict] = []
+        self.ai_channels = _Channels(self)
+        self.timing = _Timing(self)
+        self.in_stream = types.SimpleNamespace(relative_to=None, offset=0)
+        self.rate_hz: float | None = None
+        self.sample_mode = None
+        self.samps_per_chan = 0
+        self.started = False
+        self.closed = False
+        self.reads = 0
+        module.tasks.append(self)
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise _ERRORS.DaqError("Task specified is invalid or does not exist.", -200088, self.name)
+
+    def __enter__(self) -> "FakeTask":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def start(self) -> None:
+        self._check_open()
+        self.started = True
+
+    def stop(self) -> None:
+        self.started = False
+
+    def close(self) -> None:
+        self.closed = True
+        self.started = False
+
+    def read(self, number_of_samples_per_channel=None, timeout=10.0):
+        """As ``nidaqmx``: a list per channel when ``number_of_samples_per_channel`` is given,
+        else one float per channel (a scalar for one channel)."""
+        self._check_open()
+        m = self._module
+        n = 1 if number_of_samples_per_channel is None else int(number_of_samples_per_channel)
+        if m.fail_reads > 0 or (self.sample_mode == _CONSTANTS.AcquisitionType.FINITE
+                                and n > self.samps_per_chan) or m.timeout_reads:
+            if m.fail_reads > 0:
+                m.fail_reads -= 1
+            raise _ERRORS.DaqReadError(
+                "Some or all of the samples requested have not yet been acquired.\n\n"
+                f"Attempted to read samples: {n}", ERR_SAMPLES_NOT_YET_AVAILABLE, 0, self.name)
+        if m.realtime and self.rate_hz:
+            time.sleep(n / self.rate_hz)
+        self.reads += 1
+        samples = np.asarray(m.volts_source(n), dtype=float).reshape(n, -1)
+        k = len(self.channels)
+        if samples.shape[1] < k:
+            raise _ERRORS.DaqError("volts source has fewer columns than channels", -200000, self.name)
+        data = samples[:, :k].T
+        if number_of_samples_per_channel is None:
+            return float(data[0, 0]) if k == 1 else [float(v) for v in data[:, 0]]
+        return data[0].tolist() if k == 1 else [row.tolist() for row in data]
+
+
+class FakeNidaqmx:
+    """A module-like stand-in for ``nidaqmx`` (inject it as ``nidaqmx_module``).
+
+    Parameters
+    ----------
+    volts_source : callable(n) -> array (n, channels)
+        Voltages of the next ``n`` samples (see :func:`twin_backed_volts`); default zeros.
+    devices : dict
+        Device name → number of single-ended analog inputs (the USB-6211: 16, i.e. 8
+        differential pairs ai0…ai7).
+    realtime : bool
+        Sleep ``n / rate`` per read, like a real acquisition.
+    runtime_installed : bool
+        ``False`` makes ``Task()`` raise ``DaqNotFoundError`` like ``nidaqmx`` without NI-DAQmx.
+
+    Attributes
+    ----------
+    constants, errors
+        The real ``nidaqmx.constants``/``nidaqmx.errors`` (importable without the runtime).
+    tasks : list of FakeTask
+    fail_reads : int
+        Make this many upcoming reads raise ``DaqReadError`` (timeout, code −200284).
+    timeout_reads : bool
+        Make every read time out.
+    """
+
+    def __init__(self, volts_source: Callable[[int], np.ndarray] | None = None, *,
+                 devices: dict | None = None, realtime: bool = False,
+                 runtime_installed: bool = True, max_aggregate_rate_hz: float = 250_000.0) -> None:
+        self.volts_source = volts_source or (lambda n: np.zeros((n, 6)))
+        self.devices = dict(devices) if devices is not None else {"Dev1": 16}
+        self.realtime = realtime
+        self.runtime_installed = runtime_installed
+        self.max_aggregate_rate_hz = max_aggregate_rate_hz
+        self.constants = _CONSTANTS
+        self.errors = _ERRORS
+        self.tasks: list[FakeTask] = []
+        self.fail_reads = 0
+        self.timeout_reads = False
+
+    def Task(self, new_task_name: str = "") -> FakeTask:  # noqa: N802 - the nidaqmx name
+        if not self.runtime_installed:
+            raise _ERRORS.DaqNotFoundError(
+                "Could not find an installation of NI-DAQmx. Please ensure that NI-DAQmx is "
+                "installed on this machine or contact National Instruments for support.")
+        return FakeTask(self, new_task_name)
+
+
+# ============================================================================================
+# Dynamixel Protocol 2.0 on a pty
+
+_CRC_TABLE: list[int] = []
+
+
+def _crc_table() -> list[int]:
+    # CRC-16 with polynomial 0x8005, MSB first, initial 0 (the table in ROBOTIS's SDK).
+    if not _CRC_TABLE:
+        for i in range(256):
+            c = i << 8
+            for _ in range(8):
+                c = ((c << 1) ^ 0x8005) if c & 0x8000 else (c << 1)
+            _CRC_TABLE.append(c & 0xFFFF)
+    return _CRC_TABLE
+
+
+def dxl_crc16(data: bytes | bytearray | list[int], crc: int = 0) -> int:
+    """Dynamixel Protocol 2.0 CRC-16 (poly 0x8005, init 0, not reflected) of ``data``."""
+    table = _crc_table()
+    for b in data:
+        crc = ((crc << 8) ^ table[((crc >> 8) ^ b) & 0xFF]) & 0xFFFF
+    return crc
+
+
+def _stuff(body: bytes) -> bytes:
+    """Insert 0xFD after every FF FF FD in the instruction/parameter field."""
+    out = bytearray()
+    for b in body:
+        out.append(b)
+        if len(out) >= 3 and out[-3:] == b"\xff\xff\xfd":
+            out.append(0xFD)
+    return bytes(out)
+
+
+def _unstuff(body: bytes) -> bytes:
+    out = bytearray()
+    i = 0
+    while i < len(body):
+        out.append(body[i])
+        if len(out) >= 3 and out[-3:] == b"\xff\xff\xfd" and i + 1 < len(body) and body[i + 1] == 0xFD:
+            i += 1  # drop the stuffed byte
+        i += 1
+    return bytes(out)
+
+
+INST_PING, INST_READ, INST_WRITE, INST_REBOOT = 0x01, 0x02, 0x03, 0x08
+ERR_RESULT_FAIL, ERR_INSTRUCTION, ERR_CRC, ERR_DATA_RANGE, ERR_DATA_LENGTH, ERR_DATA_LIMIT, \
+    ERR_ACCESS = range(1, 8)
+ERRBIT_ALERT = 0x80
+
+#: XL430-W250 control-table addresses (e-Manual), sizes in bytes.
+ADDR_MODEL_NUMBER, ADDR_FIRMWARE, ADDR_ID, ADDR_BAUD, ADDR_OPERATING_MODE = 0, 6, 7, 8, 11
+ADDR_MAX_POSITION_LIMIT, ADDR_MIN_POSITION_LIMIT = 48, 52
+ADDR_TORQUE_ENABLE, ADDR_HARDWARE_ERROR_STATUS = 64, 70
+ADDR_GOAL_POSITION, ADDR_MOVING, ADDR_PRESENT_POSITION = 116, 122, 132
+XL430_MODEL_NUMBER = 1060
+_TABLE_SIZE = 147
+_READ_ONLY = set(range(0, 7)) | set(range(70, 71)) | set(range(120, 147))
+
+
+@dataclass
+class ServoFaults:
+    """Faults of one emulated servo.
+
+    Attributes
+    ----------
+    hardware_error : int
+        Hardware Error Status bits (70): bit 0 input voltage, 2 overheating, 3 motor encoder,
+        4 electrical shock, 5 overload. Non-zero sets the alert bit (0x80) of every status
+        packet and, as on the real servo, turns the torque off.
+    result_error : int
+        Answer the next instructions with this error number (1…7) instead of executing them.
+    result_error_count : int
+        How many instructions ``result_error`` affects (−1: all).
+    mute : bool
+        Never answer (a servo that is unplugged or has another ID/baud rate).
+    """
+
+    hardware_error: int = 0
+    result_error: int = 0
+    result_error_count: int = -1
+    mute: bool = False
+
+
+@dataclass
+class _Servo:
+    table: bytearray
+    faults: ServoFaults = field(default_factory=ServoFaults)
+    position: float = 2048.0
+    t_last: float = field(default_factory=time.monotonic)
+
+
+class EmulatedDynamixel:
+    """XL430-W250 servos answering Dynamixel Protocol 2.0 on a pty, in a thread.
+
+    Parameters
+    ----------
+    ids : iterable of int
+        IDs of the servos on the bus.
+    speed_ticks_s : float
+        Speed at which the present position follows the goal (torque on), ticks per second
+        (the XL430 does about 57 rpm no-load: ~3900 ticks/s; default a gentler 2000).
+
+    Attributes
+    ----------
+    port : str
+        The pty's slave path: give it to ``dynamixel_sdk.PortHandler``.
+    servos : dict
+        ID → state (``.table`` the control table, ``.faults`` a :class:`ServoFaults`).
+    packets : list of (id, instruction, params)
+        Every valid instruction packet received.
+    """
+
+    def __init__(self, ids=(1, 2), *, speed_ticks_s: float = 2000.0) -> None:
+        self.speed_ticks_s = float(speed_ticks_s)
+        self.servos: dict[int, _Servo] = {}
+        for i in ids:
+            t = bytearray(_TABLE_SIZE)
+            t[ADDR_MODEL_NUMBER:ADDR_MODEL_NUMBER + 2] = XL430_MODEL_NUMBER.to_bytes(2, "little")
+            t[ADDR_FIRMWARE] = 46
+            t[ADDR_ID] = i
+            t[ADDR_BAUD] = 1  # 57600
+            t[ADDR_OPERATING_MODE] = 3  # position control
+            t[ADDR_MAX_POSITION_LIMIT:ADDR_MAX_POSITION_LIMIT + 4] = (4095).to_bytes(4, "little")
+            t[ADDR_MIN_POSITION_LIMIT:ADDR_MIN_POSITION_LIMIT + 4] = (0).to_bytes(4, "little")
+            t[ADDR_GOAL_POSITION:ADDR_GOAL_POSITION + 4] = (2048).to_bytes(4, "little")
+            self.servos[i] = _Servo(t)
+        self.packets: list[tuple[int, int, bytes]] = []
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        tty.setraw(self._master)
+        self.port = os.ttyname(self._slave)
+        self._buf = bytearray()
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="EmulatedDynamixel", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ public helpers
+    def faults(self, dxl_id: int) -> ServoFaults:
+        """The :class:`ServoFaults` of servo ``dxl_id``."""
+        return self.servos[dxl_id].faults
+
+    def value(self, dxl_id: int, address: int, size: int, signed: bool = False) -> int:
+        """Read ``size`` bytes of servo ``dxl_id``'s control table (little-endian)."""
+        with self._lock:
+            self._simulate(time.monotonic())
+            t = self.servos[dxl_id].table
+            return int.from_bytes(t[address:address + size], "little", signed=signed)
+
+    def close(self) -> None:
+        """Stop the thread and close the pty."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        for fd in (self._master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __enter__(self) -> "EmulatedDynamixel":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ simulation
+    def _simulate(self, now: float) -> None:
+        for s in self.servos.values():
+            dt, s.t_last = now - s.t_last, now
+            t = s.table
+            if s.faults.hardware_error:
+                t[ADDR_HARDWARE_ERROR_STATUS] = s.faults.hardware_error & 0xFF
+                t[ADDR_TORQUE_ENABLE] = 0
+            goal = int.from_bytes(t[ADDR_GOAL_POSITION:ADDR_GOAL_POSITION + 4], "little", signed=True)
+            if t[ADDR_TORQUE_ENABLE]:
+                step = self.speed_ticks_s * dt
+                s.position += max(-step, min(step, goal - s.position))
+            pos = int(round(s.position))
+            t[ADDR_PRESENT_POSITION:ADDR_PRESENT_POSITION + 4] = pos.to_bytes(4, "little", signed=True)
+            t[ADDR_MOVING] = int(t[ADDR_TORQUE_ENABLE] and abs(goal - s.position) > 0.5)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                ready, _, _ = select.select([self._master], [], [], 0.05)
+                data = os.read(self._master, 4096) if ready else b""
+            except OSError:
+                return
+            if data:
+                with self._lock:
+                    self._buf += data
+                    self._parse()
+
+    def _parse(self) -> None:
+        buf = self._buf
+        while True:
+            i = buf.find(b"\xff\xff\xfd\x00")
+            if i < 0:
+                del buf[:max(0, len(buf) - 3)]
+                return
+            del buf[:i]
+            if len(buf) < 7:
+                return
+            length = buf[5] | buf[6] << 8
+            if length < 3 or length > 1024:
+                del buf[:1]
+                continue
+            if len(buf) < 7 + length:
+                return
+            packet = bytes(buf[:7 + length])
+            del buf[:7 + length]
+            crc = packet[-2] | packet[-1] << 8
+            if dxl_crc16(packet[:-2]) != crc:
+                dxl_id = packet[4]
+                log.debug("emulated dynamixel: CRC error in packet for id %d", dxl_id)
+                if dxl_id in self.servos:
+                    self._status(dxl_id, ERR_CRC)
+                continue
+            body = _unstuff(packet[7:-2])
+            self._instruction(packet[4], body[0], body[1:])
+
+    def _status(self, dxl_id: int, error: int, params: bytes = b"") -> None:
+        s = self.servos[dxl_id]
+        if s.faults.mute:
+            return
+        if s.table[ADDR_HARDWARE_ERROR_STATUS]:
+            error |= ERRBIT_ALERT
+        body = _stuff(bytes([0x55, error]) + params)
+        head = bytes([0xFF, 0xFF, 0xFD, 0x00, dxl_id]) + (len(body) + 2).to_bytes(2, "little")
+        pkt = head + body
+        crc = dxl_crc16(pkt)
+        try:
+            os.write(self._master, pkt + bytes([crc & 0xFF, crc >> 8]))
+        except OSError:
+            pass
+
+    def _instruction(self, dxl_id: int, inst: int, params: bytes) -> None:
+        if dxl_id not in self.servos:
+            return  # broadcast and absent IDs: no answer (broadcast ping is not emulated)
+        s = self.servos[dxl_id]
+        self.packets.append((dxl_id, inst, params))
+        self._simulate(time.monotonic())
+        f = s.faults
+        if f.result_error and f.result_error_count != 0:
+            if f.result_error_count > 0:
+                f.result_error_count -= 1
+            self._status(dxl_id, f.result_error)
+            return
+        t = s.table
+        if inst == INST_PING:
+            self._status(dxl_id, 0, bytes(t[0:3]))
+        elif inst == INST_READ:
+            if len(params) != 4:
+                self._status(dxl_id, ERR_DATA_LENGTH)
+                return
+            addr, n = params[0] | params[1] << 8, params[2] | params[3] << 8
+            if addr + n > _TABLE_SIZE:
+                self._status(dxl_id, ERR_ACCESS)
+                return
+            self._status(dxl_id, 0, bytes(t[addr:addr + n]))
+        elif inst == INST_WRITE:
+            if len(params) < 3:
+                self._status(dxl_id, ERR_DATA_LENGTH)
+                return
+            addr, data = params[0] | params[1] << 8, params[2:]
+            span = set(range(addr, addr + len(data)))
+            if addr + len(data) > _TABLE_SIZE or span & _READ_ONLY:
+                self._status(dxl_id, ERR_ACCESS)
+                return
+            if addr < ADDR_TORQUE_ENABLE and t[ADDR_TORQUE_ENABLE]:
+                self._status(dxl_id, ERR_ACCESS)  # EEPROM area is locked while torque is on
+                return
+            if addr == ADDR_TORQUE_ENABLE and data[0] not in (0, 1):
+                self._status(dxl_id, ERR_DATA_RANGE)
+                return
+            if addr == ADDR_TORQUE_ENABLE and data[0] == 1 and t[ADDR_HARDWARE_ERROR_STATUS]:
+                self._status(dxl_id, ERR_RESULT_FAIL)
+                return
+            if addr == ADDR_GOAL_POSITION and len(data) == 4:
+                goal = int.from_bytes(data, "little", signed=True)
+                lo = int.from_bytes(t[ADDR_MIN_POSITION_LIMIT:ADDR_MIN_POSITION_LIMIT + 4], "little")
+                hi = int.from_bytes(t[ADDR_MAX_POSITION_LIMIT:ADDR_MAX_POSITION_LIMIT + 4], "little")
+                if not lo <= goal <= hi:
+                    self._status(dxl_id, ERR_DATA_LIMIT)
+                    return
+            t[addr:addr + len(data)] = data
+            self._status(dxl_id, 0)
+        elif inst == INST_REBOOT:
+            t[ADDR_TORQUE_ENABLE] = 0
+            t[ADDR_HARDWARE_ERROR_STATUS] = 0
+            f.hardware_error = 0
+            self._status(dxl_id, 0)
+        else:
+            self._status(dxl_id, ERR_INSTRUCTION)
