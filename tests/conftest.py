@@ -25,8 +25,27 @@ def notebook_workspace(tmp_path_factory) -> dict:
 
 
 @pytest.fixture(scope="session")
-def estimator(tmp_path_factory):
+def estimator_data(tmp_path_factory):
+    """The data folder of the quick test estimator (holds ``uniplanar/`` and ``estimator_ch4/``)."""
+    return tmp_path_factory.mktemp("ctl_est")
+
+
+@pytest.fixture(scope="session")
+def estimator(estimator_data):
     """A real ForceEstimator trained quickly on a small twin data set (control tests)."""
     from cflab.control.estimator_setup import load_or_train_estimator
 
-    return load_or_train_estimator(tmp_path_factory.mktemp("ctl_est"), quick=True, seed=0)
+    return load_or_train_estimator(estimator_data, quick=True, seed=0)
+
+
+@pytest.fixture(scope="session")
+def guarded(estimator, estimator_data):
+    """The control tests' estimator with an OOD guard fitted on its training split, and the
+    data folder it was trained from (adaptive-imaging tests)."""
+    import copy
+
+    from cflab.models.ood import fit_guard_for_estimator
+
+    est = copy.copy(estimator)
+    fit_guard_for_estimator(est, estimator_data / "uniplanar", cache_dir=estimator_data / "processed")
+    return est, estimator_data

@@ -16,6 +16,10 @@ the loop with ``result.stop_reason`` and drives the catheter out (:func:`_retrac
 * ``frozen_frames``: the camera returned an identical frame ``max_repeated_frames + 1`` times
   in a row (real frames always differ by sensor noise);
 * ``camera_error``: ``grab`` raised;
+* ``out_of_distribution``: the estimator's OOD guard (:mod:`cflab.models.ood`, used when
+  ``estimator.ood`` is set and ``SafetyConfig.ood_guard``) flagged ``ood_frames`` consecutive
+  frames as unlike its training data — treated like lost vision (the estimate is not trusted:
+  blind retraction);
 * ``link_lost``: the motor raised :class:`cflab.devices.LinkLostError` — it cannot be
   commanded; the firmware's watchdog stops it (the loop waits ``watchdog_wait_s`` on the twin).
 
@@ -77,6 +81,10 @@ class SafetyConfig:
         full insertion travel at no-load speed.
     watchdog_wait_s : float
         After a lost link, how long the loop waits (rig clock) for the firmware watchdog.
+    ood_guard : bool
+        Use the estimator's out-of-distribution guard when it has one (``estimator.ood``).
+    ood_frames : int
+        Consecutive flagged frames that trip ``out_of_distribution`` (>= 1).
     """
 
     ceiling_N: float = 0.45
@@ -91,6 +99,8 @@ class SafetyConfig:
     retract_margin_s: float = 0.2
     retract_blind_s: float = 3.5
     watchdog_wait_s: float = 0.6
+    ood_guard: bool = True
+    ood_frames: int = 2
 
     def __post_init__(self) -> None:
         for n in ("ceiling_N", "frame_latency_s", "rate_window_s", "release_N", "retract_margin_s",
@@ -108,6 +118,11 @@ class SafetyConfig:
             v = getattr(self, n)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"SafetyConfig.{n} must be an integer >= 0, got {v!r}")
+        if not isinstance(self.ood_guard, bool):
+            raise ValueError(f"SafetyConfig.ood_guard must be True or False, got {self.ood_guard!r}")
+        if isinstance(self.ood_frames, bool) or not isinstance(self.ood_frames, int) \
+                or self.ood_frames < 1:
+            raise ValueError(f"SafetyConfig.ood_frames must be an integer >= 1, got {self.ood_frames!r}")
         if self.max_reference_N is not None and not (self.max_reference_N > 0):
             raise ValueError(f"SafetyConfig.max_reference_N must be > 0 or None, "
                              f"got {self.max_reference_N!r}")
@@ -302,6 +317,9 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
 
         bar = tqdm(total=n, desc=name, unit="tick", leave=False)
     have_estimate = True
+    guarded = (safety.ood_guard and getattr(estimator, "ood", None) is not None
+               and hasattr(estimator, "predict_with_ood"))
+    ood_run = 0
     try:
         for i in range(n):
             target = t0 + i * T
@@ -336,7 +354,11 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
                 rows.append((t_rel, f_des, np.nan, f_true, 0.0))
                 break
             try:
-                f_xy = np.asarray(estimator.predict(frame), float)
+                if guarded:
+                    f_xy, flagged, _score = estimator.predict_with_ood(frame)
+                    f_xy = np.asarray(f_xy, float)
+                else:
+                    f_xy, flagged = np.asarray(estimator.predict(frame), float), False
                 f_est = float(np.hypot(f_xy[0], f_xy[1]))
             except CatheterNotFoundError as exc:
                 reason, have_estimate = "catheter_lost", False
@@ -346,6 +368,13 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
             if not math.isfinite(f_est):
                 reason, have_estimate = "nan_estimate", False
                 log.error("%s: non-finite estimate at t=%.3f s: retracting", name, t_rel)
+                rows.append((t_rel, f_des, np.nan, f_true, 0.0))
+                break
+            ood_run = ood_run + 1 if flagged else 0
+            if ood_run >= safety.ood_frames:
+                reason, have_estimate = "out_of_distribution", False
+                log.error("%s: %d frames in a row unlike the training data at t=%.3f s "
+                          "(OOD score %.3f px): retracting", name, ood_run, t_rel, _score)
                 rows.append((t_rel, f_des, np.nan, f_true, 0.0))
                 break
             hist.append((t_rel, f_est))

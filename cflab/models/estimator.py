@@ -8,6 +8,7 @@ Saved as a folder, no pickle::
     <folder>/features.json      FeatureSettings (extractor, skip, threshold, length rule, ...)
     <folder>/calibration.json   camera calibration used for undistortion (optional)
     <folder>/meta.json          model config, seed, split, metrics, training data fingerprint
+    <folder>/ood.json, ood.npz  out-of-distribution guard (optional, :mod:`cflab.models.ood`)
 
 Single-frame inference runs the network as a numpy forward pass (:class:`NumpyNet`), because
 Keras ``predict`` costs tens of milliseconds per call; loading does not import TensorFlow.
@@ -48,10 +49,13 @@ class ForceEstimator:
         Provenance: config, seed, split, metrics, data set fingerprint.
     keras_model : keras.Model, optional
         Kept for saving as ``model.keras`` and for checks against Keras.
+    ood : cflab.models.ood.OODGuard, optional
+        Out-of-distribution guard (:meth:`predict_with_ood`); saved/loaded with the folder.
     """
 
     def __init__(self, settings, mean, scale, net: NumpyNet, *, calibration=None, meta=None,
-                 keras_model=None) -> None:
+                 keras_model=None, ood=None) -> None:
+        self.ood = ood
         self.settings = settings
         self.mean = np.asarray(mean, dtype=np.float64)
         self.scale = np.asarray(scale, dtype=np.float64)
@@ -105,6 +109,19 @@ class ForceEstimator:
         """Force (fx_N, fy_N) from one frame, shape (2,)."""
         return self._net(self.features(image)[None, :])[0]
 
+    def predict_with_ood(self, image: np.ndarray) -> tuple[np.ndarray, bool, float]:
+        """Force (2,) N, OOD flag and OOD score (px) of one frame (one feature extraction).
+
+        Without a guard (``ood is None``) the flag is False and the score NaN.
+        """
+        x = self.features(image)[None, :]
+        f = self._net(x)[0]
+        if self.ood is None:
+            return f, False, float("nan")
+        s = float(self.ood.score(x)[0])
+        flagged = s > self.ood.threshold_px and float(np.hypot(*f)) >= self.ood.config.abstain_below_N
+        return f, bool(flagged), s
+
     def predict_batch(self, images) -> np.ndarray:
         """(n, 2) forces from an iterable of frames."""
         X = np.stack([self.features(im) for im in images])
@@ -137,6 +154,8 @@ class ForceEstimator:
         _write_json(path / "meta.json", meta)
         if self.keras_model is not None:
             self.keras_model.save(path / "model.keras")
+        if self.ood is not None:
+            self.ood.save(path)
         log.info("saved ForceEstimator to %s", path)
         return path
 
@@ -163,8 +182,13 @@ class ForceEstimator:
 
             calibration = CameraCalibration.load(path / "calibration.json")
         meta["_path"] = str(path)
+        ood = None
+        from .ood import OODGuard
+
+        if OODGuard.exists(path):
+            ood = OODGuard.load(path)
         return cls(settings, scaler["mean"], scaler["scale"], NumpyNet.load(path / "weights.npz"),
-                   calibration=calibration, meta=meta)
+                   calibration=calibration, meta=meta, ood=ood)
 
 
 def _write_json(path: Path, data) -> None:

@@ -1,0 +1,191 @@
+"""Adaptive-imaging experiments on the 3D twin (notebook 07): sweeps and a closed-loop roll.
+
+* :func:`sweep` — frames across the force band at one roll/knob, fixed camera or tracked:
+  true force, estimate, OOD score and flag per frame;
+* :func:`roll_sweep`, :func:`knob_sweep` — those over a grid, as a ``pandas.DataFrame``;
+* :func:`roll_run` — PD force control with the handle rolled mid-run (tracking on or off);
+* :func:`summary_metrics` — the numbers of ``adaptive_imaging_metrics.json``.
+
+Frames are taken quasi-statically (insertion increased in small steps from 0, the contact is
+history dependent) after the servos and the arm have settled, at the first insertions where
+the true |F| reaches evenly spaced targets in ``band_N`` (default 0.05–0.3 N, the clinical band up to its top: the straight,
+unloaded shaft lies on the roll axis and looks the same at any roll, so a zero-force frame
+carries no roll information and needs none).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from ..sim.manipulator import ManipulatorConfig
+from ..sim.manipulator3d import AdaptiveImagingConfig, Manipulator3DTwin, open_manipulator3d_twin
+
+__all__ = ["sweep", "roll_sweep", "knob_sweep", "roll_run", "summary_metrics", "ROLLS_DEG",
+           "KNOBS_RAD"]
+
+log = logging.getLogger(__name__)
+
+ROLLS_DEG = (0.0, 10.0, 20.0, 30.0, 45.0, 60.0)
+KNOBS_RAD = (-0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3)
+#: |knob| at or above this is "clearly off neutral" (tip pre-bent by >= 0.2 rad = 11.5°).
+KNOB_OFF_NEUTRAL_RAD = 0.2
+
+
+def sweep(estimator, *, roll_deg: float = 0.0, knob_rad: float = 0.0, tracking: bool = False,
+          n_frames: int = 12, band_N: tuple[float, float] = (0.05, 0.3), seed: int = 0,
+          dx_m: float = 1e-4, imaging: AdaptiveImagingConfig | None = None) -> dict:
+    """Frames across the force band at one roll (deg) and knob (rad).
+
+    Returns
+    -------
+    dict
+        ``f_true_N`` (n, 2), ``f_est_N`` (n, 2; NaN where no catheter was found), ``score_px``,
+        ``flagged`` (bool; True also where no catheter was found — the loop stops then too),
+        ``found``, ``view_error_m``/``view_error_rad`` of the camera, and the inputs.
+    """
+    from ..vision import CatheterNotFoundError
+
+    twin = Manipulator3DTwin(ManipulatorConfig(), seed=seed, tracking=tracking,
+                             knob_rad=knob_rad, imaging=imaging)
+    roll = math.radians(roll_deg)
+    if roll != 0.0 or tracking:
+        twin.set_roll(roll)
+        twin.settle(abs(roll) / twin.imaging.roll_speed_rad_per_s + 1.0)
+    targets = list(np.linspace(band_N[0], band_N[1], n_frames))
+    f_true, f_est, score, flagged, found = [], [], [], [], []
+    x, k = 0.0, 0
+    travel = twin.config.travel_max_m
+    while targets and x < travel - dx_m:
+        x += dx_m
+        f = twin.solve_static(x)
+        mag = float(np.hypot(*f))
+        if mag < targets[0]:
+            continue
+        while targets and mag >= targets[0]:
+            targets.pop(0)
+        img = twin.render_current(np.random.default_rng([seed, 71, k]))
+        k += 1
+        f_true.append(f)
+        try:
+            X = estimator.features(img)[None, :]
+            f_est.append(estimator.predict_features(X)[0])
+            s = float(estimator.ood.score(X)[0]) if getattr(estimator, "ood", None) else np.nan
+            score.append(s)
+            flagged.append(bool(estimator.ood is not None and s > estimator.ood.threshold_px))
+            found.append(True)
+        except CatheterNotFoundError:
+            f_est.append(np.full(2, np.nan))
+            score.append(np.inf)
+            flagged.append(True)
+            found.append(False)
+    if targets:
+        log.info("sweep roll %.0f° knob %.2f: force band not reached (%d targets left)",
+                 roll_deg, knob_rad, len(targets))
+    err_m, err_rad = twin.view_error()
+    return {"roll_deg": float(roll_deg), "knob_rad": float(knob_rad), "tracking": bool(tracking),
+            "f_true_N": np.array(f_true).reshape(-1, 2), "f_est_N": np.array(f_est).reshape(-1, 2),
+            "score_px": np.array(score), "flagged": np.array(flagged, bool),
+            "found": np.array(found, bool), "view_error_m": err_m, "view_error_rad": err_rad}
+
+
+def _rows(res: dict) -> list[dict]:
+    out = []
+    for i in range(len(res["f_true_N"])):
+        ft, fe = res["f_true_N"][i], res["f_est_N"][i]
+        out.append({"roll_deg": res["roll_deg"], "knob_rad": res["knob_rad"],
+                    "camera": "tracked" if res["tracking"] else "fixed",
+                    "fx_true_N": ft[0], "fy_true_N": ft[1], "fx_est_N": fe[0], "fy_est_N": fe[1],
+                    "f_true_N": float(np.hypot(*ft)), "f_est_N": float(np.hypot(*fe)),
+                    "abs_err_N": float(np.mean(np.abs(fe - ft))),
+                    "score_px": res["score_px"][i], "flagged": bool(res["flagged"][i]),
+                    "found": bool(res["found"][i]), "view_error_deg": math.degrees(res["view_error_rad"])})
+    return out
+
+
+def roll_sweep(estimator, rolls_deg=ROLLS_DEG, *, n_frames: int = 12, seed: int = 0,
+               cameras=("fixed", "tracked")):
+    """:func:`sweep` at each roll with the fixed and the tracked camera → DataFrame (one row
+    per frame; ``abs_err_N`` is the per-axis mean absolute error against the true force)."""
+    import pandas as pd
+
+    rows = []
+    for cam in cameras:
+        for r in rolls_deg:
+            rows += _rows(sweep(estimator, roll_deg=r, tracking=cam == "tracked",
+                                n_frames=n_frames, seed=seed))
+    return pd.DataFrame(rows)
+
+
+def knob_sweep(estimator, knobs_rad=KNOBS_RAD, *, n_frames: int = 12, seed: int = 0):
+    """:func:`sweep` at each knob angle (roll 0, tracked camera) → DataFrame."""
+    import pandas as pd
+
+    rows = []
+    for kn in knobs_rad:
+        rows += _rows(sweep(estimator, knob_rad=kn, tracking=True, n_frames=n_frames, seed=seed))
+    return pd.DataFrame(rows)
+
+
+def roll_run(estimator, *, tracking: bool, roll_deg: float = 40.0, t_roll_s: float = 2.5,
+             duration_s: float = 6.0, force_N: float = 0.2, pd=None, safety=None, seed: int = 0,
+             name: str | None = None):
+    """PD control to a constant ``force_N`` while the handle rolls to ``roll_deg`` at
+    ``t_roll_s`` (servo speed limited). Returns ``(ControlResult, twin)``."""
+    from ..control.loop import SafetyConfig, run_loop
+    from ..control.pd import PDConfig
+    from ..control.references import step_reference
+
+    rig = open_manipulator3d_twin(seed=seed, tracking=tracking)
+    rig.twin.schedule_roll(rig.twin.t_s + t_roll_s, math.radians(roll_deg))
+    res = run_loop(rig, estimator, step_reference(force_N, duration_s), pd or PDConfig(),
+                   safety=safety or SafetyConfig(), seed=seed,
+                   name=name or f"roll_{'tracked' if tracking else 'fixed'}")
+    return res, rig.twin
+
+
+def _mae(df) -> float:
+    d = df[df["found"]]
+    return float(d["abs_err_N"].mean()) if len(d) else float("nan")
+
+
+def summary_metrics(rolls, knobs, in_dist_flag_rate: float, runs: dict | None = None) -> dict:
+    """Numbers for ``adaptive_imaging_metrics.json`` from :func:`roll_sweep` and
+    :func:`knob_sweep` frames (MAE: per-axis mean absolute error against the true force, N)."""
+    unrolled = rolls[(rolls.roll_deg == 0) & (rolls.camera == "fixed")]
+    rolled_fixed = rolls[(rolls.roll_deg > 0) & (rolls.camera == "fixed")]
+    rolled_tracked = rolls[(rolls.roll_deg > 0) & (rolls.camera == "tracked")]
+    ood_roll = rolls[(rolls.roll_deg >= 20) & (rolls.camera == "fixed")]
+    ood_knob = knobs[np.abs(knobs.knob_rad) >= KNOB_OFF_NEUTRAL_RAD - 1e-9]
+    ood = np.concatenate([ood_roll.flagged.to_numpy(), ood_knob.flagged.to_numpy()])
+    out = {
+        "mae_unrolled_N": _mae(unrolled), "mae_tracked_N": _mae(rolled_tracked),
+        "mae_fixed_N": _mae(rolled_fixed),
+        "mae_by_roll_N": {cam: {f"{r:g}": _mae(g) for r, g in d.groupby("roll_deg")}
+                          for cam, d in rolls.groupby("camera")},
+        "mae_by_knob_N": {f"{k:g}": _mae(g) for k, g in knobs.groupby("knob_rad")},
+        "ood_flag_rate_in_distribution": float(in_dist_flag_rate),
+        "ood_flag_rate_out_of_distribution": float(ood.mean()) if ood.size else float("nan"),
+        "ood_flag_rate_roll_ge20_fixed": float(ood_roll.flagged.mean()),
+        "ood_flag_rate_knob_off_neutral": float(ood_knob.flagged.mean()),
+        "ood_flag_rate_tracked": float(rolled_tracked.flagged.mean()),
+        "ood_flag_rate_unrolled": float(unrolled.flagged.mean()),
+        "ood_flag_rate_by_roll": {cam: {f"{r:g}": float(g.flagged.mean())
+                                        for r, g in d.groupby("roll_deg")}
+                                  for cam, d in rolls.groupby("camera")},
+        "ood_flag_rate_by_knob": {f"{k:g}": float(g.flagged.mean())
+                                  for k, g in knobs.groupby("knob_rad")},
+        "n_frames_roll_sweep": int(len(rolls)), "n_frames_knob_sweep": int(len(knobs)),
+    }
+    out["mae_tracked_over_unrolled"] = out["mae_tracked_N"] / out["mae_unrolled_N"]
+    for label, (res, _tw) in (runs or {}).items():
+        ok = res.controlled
+        out[f"run_{label}"] = {
+            "stop_reason": res.stop_reason, "t_stop_s": res.t_stop_s,
+            "max_true_force_N": float(np.nanmax(res.truth_f_N)) if res.truth_f_N.size else float("nan"),
+            "final_true_force_N": float(res.truth_f_N[-1]) if res.truth_f_N.size else float("nan"),
+            "rms_error_true_N": float(np.sqrt(np.nanmean((res.f_true_N[ok] - res.f_desired_N[ok]) ** 2))),
+        }
+    return out

@@ -1,0 +1,71 @@
+"""Out-of-distribution guard: fit, thresholds, persistence, and the loop's reaction."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cflab.models.ood import OODConfig, OODGuard
+
+
+def _family(n, rng, noise=0.3):
+    """A 1-D family of 'shapes' (feature vectors, px) with quantisation-like noise."""
+    t = rng.uniform(0, 1, n)
+    s = np.linspace(0, 1, 24)
+    y = 100 * t[:, None] * (3 * s ** 2 - s ** 3) / 2
+    return np.round(y + rng.normal(0, noise, y.shape)), t
+
+
+def test_guard_separates_off_family_vectors():
+    rng = np.random.default_rng(0)
+    Xtr, _ = _family(800, rng)
+    Xva, _ = _family(200, rng)
+    Xte, t = _family(400, rng)
+    g = OODGuard.fit(Xtr, Xva)
+    assert g.flags(Xte).mean() <= 0.01
+    s = np.linspace(0, 1, 24)
+    arc = 100 * t[:, None] * s ** 2 * 0.9  # another smooth shape family (a 'pre-bent' shaft)
+    assert g.flags(np.round(arc)[t > 0.3]).mean() >= 0.95
+    with pytest.raises(ValueError):
+        OODConfig(k=2, q=2)
+
+
+def test_guard_persists_with_the_estimator(guarded, tmp_path):
+    est, _data = guarded
+    from cflab.models.estimator import ForceEstimator
+
+    est.save(tmp_path / "e")
+    assert (tmp_path / "e" / "ood.json").is_file() and (tmp_path / "e" / "ood.npz").is_file()
+    back = ForceEstimator.load(tmp_path / "e")
+    assert back.ood is not None and back.ood.threshold_px == pytest.approx(est.ood.threshold_px)
+    X = est.ood.reference[:5]
+    np.testing.assert_allclose(back.ood.score(X), est.ood.score(X))
+
+
+def test_in_distribution_test_split_rarely_flagged(guarded):
+    est, _ = guarded
+    assert est.ood.meta["test_flag_rate"] <= 0.01
+    assert est.ood.meta["train_loo_flag_rate"] <= 0.02
+
+
+def test_loop_treats_ood_like_lost_vision():
+    from cflab.control.loop import SafetyConfig, TruthFrameEstimator, run_loop
+    from cflab.control.references import step_reference
+    from cflab.sim.manipulator import ManipulatorConfig, open_manipulator_twin
+
+    class FlaggingEstimator(TruthFrameEstimator):
+        ood = object()
+
+        def predict_with_ood(self, frame):
+            f = self.predict(frame)
+            return f, bool(frame[0] >= 30), 1.0  # flags every frame from 1 s on
+
+    rig = open_manipulator_twin(ManipulatorConfig(render=False))
+    res = run_loop(rig, FlaggingEstimator(), step_reference(0.2, 3.0), safety=SafetyConfig())
+    assert res.stop_reason == "out_of_distribution"
+    assert 1.0 <= res.t_stop_s <= 1.4
+    assert res.truth_f_N[-1] == pytest.approx(0.0, abs=1e-9)  # retracted
+    rig = open_manipulator_twin(ManipulatorConfig(render=False))
+    res = run_loop(rig, FlaggingEstimator(), step_reference(0.2, 2.0),
+                   safety=SafetyConfig(ood_guard=False))
+    assert res.stop_reason == "completed"
