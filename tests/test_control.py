@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cflab.control import PDConfig, PDForceController, sine_reference, step_reference
-from cflab.control.experiments import run_experiment, run_name, tune_gains
+from cflab.control.experiments import run_name
 from cflab.control.metrics import rms_error, step_metrics
 
 

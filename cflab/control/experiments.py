@@ -131,16 +131,33 @@ def run_experiment(estimator, experiment: str, pd: PDConfig, *, beating: bool = 
 
 
 def run_suite(estimator, gains: dict, *, quick: bool = False, manip_config=None, seed: int = 0,
-              beating=(False, True), experiments=EXPERIMENTS, progress: bool = False) -> dict:
+              beating=(False, True), experiments=EXPERIMENTS, progress: bool = False,
+              safety: SafetyConfig | None = None) -> dict:
     """All experiments for every ``{period_label: PDConfig}`` and heartbeat setting."""
     out = {}
     for (label, pd), beat, exp in itertools.product(gains.items(), beating, experiments):
         res = run_experiment(estimator, exp, pd, beating=beat, quick=quick,
-                             manip_config=manip_config, seed=seed, progress=progress)
+                             manip_config=manip_config, seed=seed, progress=progress,
+                             safety=safety)
         out[res.name] = res
         log.info("%s: RMS true %.4f N, est %.4f N (%s, %.1f s wall)", res.name,
                  res.metrics["rms_error_true_N"], res.metrics["rms_error_estimated_N"],
                  res.stop_reason, res.wall_s)
+    return out
+
+
+def run_bench_suite(rig, estimator, gains: dict, *, quick: bool = False,
+                    experiments=EXPERIMENTS, seed: int = 0, progress: bool = False,
+                    safety: SafetyConfig | None = None) -> dict:
+    """The experiments on a given rig (e.g. the bench from ``open_rig(..., backend="hardware")``),
+    one after the other, without the heartbeat; names as :func:`run_suite`'s."""
+    out = {}
+    for (label, pd), exp in itertools.product(gains.items(), experiments):
+        res = run_experiment(estimator, exp, pd, quick=quick, rig=rig, seed=seed,
+                             progress=progress, safety=safety)
+        out[res.name] = res
+        log.info("%s on %s: RMS est %.4f N (%s)", res.name, getattr(rig, "backend", "?"),
+                 res.metrics["rms_error_estimated_N"], res.stop_reason)
     return out
 
 
