@@ -8,6 +8,7 @@ unloaded tangent, y toward the side the shaft bends under positive fy), images 8
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -22,6 +23,7 @@ __all__ = [
     "ForceSensor",
     "Stage",
     "Clock",
+    "WallClock",
     "InsertionMotor",
     "Heartbeat",
     "ResumePoint",
@@ -144,6 +146,32 @@ class Clock(Protocol):
 
     def sleep(self, dt_s: float) -> None:
         """Wait ``dt_s`` seconds (the twin advances its simulated time)."""
+
+
+class WallClock:
+    """The bench's :class:`Clock`: seconds since creation; :meth:`sleep` really waits.
+
+    Sleeps end within about a millisecond of the target (a coarse ``time.sleep`` and a short
+    fine wait), so a control loop paced by it keeps its period.
+    """
+
+    def __init__(self) -> None:
+        self._t0 = time.perf_counter()
+
+    def now_s(self) -> float:
+        """Seconds since the clock was created."""
+        return time.perf_counter() - self._t0
+
+    def sleep(self, dt_s: float) -> None:
+        """Wait ``dt_s`` seconds."""
+        if dt_s < 0:
+            raise ValueError(f"sleep duration must be >= 0, got {dt_s}")
+        end = time.perf_counter() + dt_s
+        while True:
+            left = end - time.perf_counter()
+            if left <= 0:
+                return
+            time.sleep(min(left, 0.002) if left < 0.004 else left - 0.002)
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..devices import DeviceError, LinkLostError
+from ..devices import DeviceError, LinkLostError, WallClock  # noqa: F401  (re-exported)
 from .pd import PDConfig, PDForceController
 from .references import Reference
 
@@ -126,26 +126,6 @@ class SafetyConfig:
         if self.max_reference_N is not None and not (self.max_reference_N > 0):
             raise ValueError(f"SafetyConfig.max_reference_N must be > 0 or None, "
                              f"got {self.max_reference_N!r}")
-
-
-class WallClock:
-    """Wall-clock time for hardware: :meth:`sleep` blocks (``time.perf_counter`` based)."""
-
-    def __init__(self) -> None:
-        self._t0 = time.perf_counter()
-
-    def now_s(self) -> float:
-        return time.perf_counter() - self._t0
-
-    def sleep(self, dt_s: float) -> None:
-        if dt_s < 0:
-            raise ValueError(f"sleep duration must be >= 0, got {dt_s}")
-        end = time.perf_counter() + dt_s
-        while True:
-            left = end - time.perf_counter()
-            if left <= 0:
-                return
-            time.sleep(min(left, 0.002) if left < 0.004 else left - 0.002)
 
 
 class TruthFrameEstimator:

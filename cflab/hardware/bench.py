@@ -6,7 +6,7 @@
 * force sensor — :class:`cflab.hardware.daq.DaqForceSensor` with the ATI calibration file;
 * camera — :func:`cflab.hardware.camera.open_camera`;
 * servos — :func:`cflab.hardware.dynamixel.open_servos` (``{"roll": ..., "knob": ...}``);
-* clock — :class:`WallClock` (``time.monotonic`` / ``time.sleep``).
+* clock — :class:`WallClock` (:class:`cflab.devices.WallClock`).
 
 :class:`VirtualBench` starts software stand-ins for every part — an
 :class:`~cflab.hardware.emulated_board.EmulatedBoard` and an
@@ -31,29 +31,12 @@ import numpy as np
 
 from ..config import (CameraDeviceConfig, DaqConfig, HardwareConfig, RigConfig, SerialPortConfig,
                       ServosConfig, StageConfig, save_config)
-from ..devices import DeviceError, ResumePoint, Rig
+from ..devices import DeviceError, ResumePoint, Rig, WallClock
 
 __all__ = ["WallClock", "BenchRig", "open_bench_rig", "VirtualBench", "virtual_bench",
            "watchdog_check", "render_twin_video"]
 
 log = logging.getLogger(__name__)
-
-
-class WallClock:
-    """The bench's clock: seconds since the rig was opened (``time.monotonic``); real sleeps."""
-
-    def __init__(self) -> None:
-        self._t0 = time.monotonic()
-
-    def now_s(self) -> float:
-        """Seconds since the clock was created."""
-        return time.monotonic() - self._t0
-
-    def sleep(self, dt_s: float) -> None:
-        """Wait ``dt_s`` seconds."""
-        if dt_s < 0:
-            raise ValueError(f"sleep duration must be >= 0, got {dt_s}")
-        time.sleep(dt_s)
 
 
 @dataclass

@@ -2,26 +2,12 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 from cflab.acquisition import AcquisitionPlan, AcquisitionResult, acquire
 from cflab.config import RigConfig
-from cflab.devices import LinkLostError, Rig
+from cflab.devices import LinkLostError, Rig, WallClock
 from cflab.hardware.serial_link import SerialLink
-
-
-class WallClock:
-    """The hardware clock: seconds since creation, real sleeps."""
-
-    def __init__(self) -> None:
-        self._t0 = time.monotonic()
-
-    def now_s(self) -> float:
-        return time.monotonic() - self._t0
-
-    def sleep(self, dt_s: float) -> None:
-        time.sleep(dt_s)
 
 
 class TwinFollowingStage:
