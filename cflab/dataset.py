@@ -35,6 +35,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from . import __version__
+from ._io import atomic_write_bytes as _atomic_write
 
 __all__ = ["DatasetError", "Dataset", "DatasetWriter", "load_dataset", "REQUIRED_COLUMNS"]
 
@@ -376,15 +377,6 @@ class DatasetWriter:
         if self._csv is not None:
             self._csv.close()
             self._csv = None
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _diff(a: Any, b: Any, prefix: str = "") -> str:

@@ -15,13 +15,13 @@ import datetime as _dt
 import hashlib
 import json
 import logging
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ._io import atomic_write_bytes as _atomic_write_bytes
 from . import __version__
 from .dataset import Dataset, load_dataset
 from .vision.algorithm1 import CatheterNotFoundError
@@ -94,15 +94,6 @@ def _cache_key(settings: FeatureSettings, fingerprint: str, on_missing: str) -> 
     material = json.dumps({"settings": settings.to_dict(), "fingerprint": fingerprint,
                            "on_missing": on_missing, "format": CACHE_FORMAT}, sort_keys=True)
     return hashlib.sha256(material.encode()).hexdigest()[:20]
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _load_cached(npz_path: Path, json_path: Path, fingerprint: str) -> FeatureSet | None:

@@ -11,11 +11,11 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import logging
-import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from . import __version__
+from ._io import atomic_write_text
 
 __all__ = ["ReportSection", "write_report"]
 
@@ -94,9 +94,7 @@ class ReportSection:
             "figures": [asdict(f) for f in self.figures],
             "numbers": [asdict(n) for n in self.numbers], "notes": list(self.notes),
         }
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-        os.replace(tmp, path)
+        atomic_write_text(path, json.dumps(data, indent=2) + "\n")
         log.info("report fragment %s", path)
         return path
 

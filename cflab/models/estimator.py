@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
 from .. import __version__
+from .._io import atomic_write_text
 from .numpy_net import NumpyNet
 
 __all__ = ["ForceEstimator"]
@@ -192,9 +192,7 @@ class ForceEstimator:
 
 
 def _write_json(path: Path, data) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(data, indent=2, default=_json_default) + "\n")
 
 
 def _json_default(o):
