@@ -99,6 +99,11 @@ class ReportSection:
         return path
 
 
+def _cell(text) -> str:
+    """Markdown table cell: pipes escaped, newlines folded."""
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
 def write_report(figures_dir: str | Path = "figures") -> Path:
     """Assemble all fragments under ``figures_dir/report/`` into ``figures_dir/REPORT.md``."""
     figures_dir = Path(figures_dir)
@@ -126,14 +131,14 @@ def write_report(figures_dir: str | Path = "figures") -> Path:
         lines += [f"## {d['title']} — `{d['notebook']}.ipynb`{tag}", ""]
         if d["figures"]:
             lines += ["| thesis | ours | what |", "|---|---|---|"]
-            lines += [f"| {f['thesis_ref']} | [{f['path']}]({f['path']}) | {f['caption']} |"
-                      for f in d["figures"]]
+            lines += [f"| {_cell(f['thesis_ref'])} | [{f['path']}]({f['path']}) | "
+                      f"{_cell(f['caption'])} |" for f in d["figures"]]
             lines.append("")
         if d["numbers"]:
             lines += ["| thesis ref | quantity | ours | thesis (quoted) | note |",
                       "|---|---|---|---|---|"]
-            lines += [f"| {n['thesis_ref']} | {n['quantity']} | {n['ours']} | "
-                      f"{n['thesis_quoted']} | {n['note']} |" for n in d["numbers"]]
+            lines += [f"| {_cell(n['thesis_ref'])} | {_cell(n['quantity'])} | {_cell(n['ours'])} | "
+                      f"{_cell(n['thesis_quoted'])} | {_cell(n['note'])} |" for n in d["numbers"]]
             lines.append("")
         for note in d["notes"]:
             lines += [note, ""]

@@ -66,3 +66,12 @@ def test_failing_notebook_fails(tmp_path):
     with pytest.raises(papermill.PapermillExecutionError, match="deliberate failure"):
         run_notebook(REPO / "tests" / "fixtures" / "raises.ipynb", tmp_path / "out.ipynb",
                      {"QUICK": True})
+
+
+def test_report_escapes_pipes(tmp_path):
+    from cflab.report import ReportSection
+
+    s = ReportSection("98_pipes", "Pipes", tmp_path)
+    s.number("—", "max |F| (N)", "0.1", "–")
+    s.save()
+    assert "| — | max \\|F\\| (N) | 0.1 | – |  |" in write_report(tmp_path).read_text()
