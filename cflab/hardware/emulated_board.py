@@ -22,6 +22,7 @@ import tty
 from dataclasses import dataclass
 from typing import Callable
 
+from ._pty import PtyDevice
 from . import protocol as P
 from .protocol import ErrorCode
 
@@ -58,7 +59,7 @@ class BoardFaults:
     version: int | None = None
 
 
-class EmulatedBoard:
+class EmulatedBoard(PtyDevice):
     """The firmware's behaviour on a pty, in a thread.
 
     Parameters
@@ -130,22 +131,6 @@ class EmulatedBoard:
         """Whether a move (or its settle delay) is in progress."""
         with self._lock:
             return self._move is not None
-
-    def close(self) -> None:
-        """Stop the thread and close both pty ends."""
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-    def __enter__(self) -> "EmulatedBoard":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     # ------------------------------------------------------------------ simulation
     def _position(self, now: float) -> int:

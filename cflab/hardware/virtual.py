@@ -26,6 +26,7 @@ from typing import Callable
 
 import numpy as np
 
+from ._pty import PtyDevice
 from ..ftsensor import FTCalibration, quantize_volts
 
 __all__ = ["FakeNidaqmx", "FakeTask", "twin_backed_volts", "EmulatedDynamixel", "ServoFaults",
@@ -366,7 +367,7 @@ class _Servo:
     t_last: float = field(default_factory=time.monotonic)
 
 
-class EmulatedDynamixel:
+class EmulatedDynamixel(PtyDevice):
     """XL430-W250 servos answering Dynamixel Protocol 2.0 on a pty, in a thread.
 
     Parameters
@@ -423,22 +424,6 @@ class EmulatedDynamixel:
             self._simulate(time.monotonic())
             t = self.servos[dxl_id].table
             return int.from_bytes(t[address:address + size], "little", signed=signed)
-
-    def close(self) -> None:
-        """Stop the thread and close the pty."""
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-    def __enter__(self) -> "EmulatedDynamixel":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     # ------------------------------------------------------------------ simulation
     def _simulate(self, now: float) -> None:
