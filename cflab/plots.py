@@ -179,3 +179,67 @@ def plot_fig_4_6(history: dict, y_test_N, y_test_pred_N, y_all_N, y_all_pred_N):
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
+
+
+# --------------------------------------------------------------------------------------------
+# chapter 3: feature extraction
+
+
+def plot_fig_3_3(dataset, rows, skip_px: int = 15, threshold: float = 100):
+    """Fig 3.3 for some frames: (a) original, (b) binary, (c) search paths, (d) points."""
+    import matplotlib.pyplot as plt
+
+    from .vision import algorithm1_points
+
+    fig, axes = plt.subplots(len(rows), 4, figsize=(16, 3.2 * len(rows)), squeeze=False)
+    titles = ["(a) original", f"(b) binary (threshold {threshold:g})",
+              f"(c) search paths (skip {skip_px})", "(d) points, tip circled"]
+    for r, i in enumerate(rows):
+        img = dataset.read_image(i)
+        pts, paths = algorithm1_points(img, skip_px, threshold, return_paths=True)
+        axes[r, 0].imshow(img, cmap="gray", vmin=0, vmax=255)
+        axes[r, 1].imshow(img > threshold, cmap="gray")
+        axes[r, 2].imshow(img > threshold, cmap="gray")
+        for p in paths:
+            axes[r, 2].plot([p.x_px, p.x_px], [p.y0_px, p.y1_px], color="tab:blue", lw=1)
+        axes[r, 3].imshow(img, cmap="gray", vmin=0, vmax=255)
+        axes[r, 3].plot(pts[:, 0], pts[:, 1], ".", color="tab:red", ms=4)
+        axes[r, 3].plot(*pts[-1], "o", mfc="none", color="yellow", ms=9)
+        for c, t in enumerate(titles):
+            axes[r, c].set_title(f"{t} — sample {i}", fontsize=9)
+            axes[r, c].axis("off")
+    return fig
+
+
+def plot_robust_vs_algorithm1(frames: dict, truths: dict, skip_px: int = 15,
+                              threshold: float = 100):
+    """Robust centreline and Algorithm 1 on perturbed frames, with the true centreline.
+
+    Parameters
+    ----------
+    frames : dict
+        ``name → frame``.
+    truths : dict
+        ``name → (n, 2)`` true centreline in pixels.
+    """
+    import matplotlib.pyplot as plt
+
+    from .vision import CatheterNotFoundError, algorithm1_points, centreline_points
+
+    fig, axes = plt.subplots(1, len(frames), figsize=(7 * len(frames), 5), squeeze=False)
+    for ax, (name, img) in zip(axes[0], frames.items()):
+        truth = truths[name]
+        ax.imshow(img, cmap="gray", vmin=0, vmax=255)
+        ax.plot(truth[:, 0], truth[:, 1], "-", color="lime", lw=1, label="true centreline")
+        try:
+            a1 = algorithm1_points(img, skip_px, threshold)
+            ax.plot(a1[:, 0], a1[:, 1], "x", color="tab:red",
+                    label=f"Algorithm 1 (threshold {threshold:g})")
+        except CatheterNotFoundError:
+            ax.text(10, 30, "Algorithm 1: no catheter found", color="tab:red")
+        c = centreline_points(img)
+        ax.plot(c[:, 0], c[:, 1], ".", color="tab:cyan", ms=3, label="robust centreline")
+        ax.set_title(name, fontsize=10)
+        ax.axis("off")
+        ax.legend(loc="lower right", fontsize=8)
+    return fig
