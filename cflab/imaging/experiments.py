@@ -189,3 +189,47 @@ def summary_metrics(rolls, knobs, in_dist_flag_rate: float, runs: dict | None = 
             "rms_error_true_N": float(np.sqrt(np.nanmean((res.f_true_N[ok] - res.f_desired_N[ok]) ** 2))),
         }
     return out
+
+
+def plot_sweeps(rolls, knobs):
+    """Estimator MAE and OOD flag rate against handle roll (fixed / tracked camera) and knob."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for cam, d in rolls.groupby("camera"):
+        g = d.groupby("roll_deg")
+        axes[0].plot(g.abs_err_N.mean().index, g.abs_err_N.mean().values, "o-", label=cam)
+        axes[1].plot(g.flagged.mean().index, 100 * g.flagged.mean().values, "o-", label=cam)
+    axes[0].set_yscale("log")
+    axes[0].set_xlabel("handle roll (deg)")
+    axes[0].set_ylabel("MAE vs true force (N)")
+    axes[1].set_xlabel("handle roll (deg)")
+    axes[1].set_ylabel("OOD flagged (%)")
+    for ax in axes[:2]:
+        ax.legend()
+        ax.grid(alpha=.3)
+    g = knobs.groupby("knob_rad")
+    axes[2].plot(g.abs_err_N.mean().index, g.abs_err_N.mean().values, "o-", label="MAE (N)")
+    ax2 = axes[2].twinx()
+    ax2.plot(g.flagged.mean().index, 100 * g.flagged.mean().values, "s--", color="C3",
+             label="flagged (%)")
+    axes[2].set_xlabel("knob (rad)")
+    axes[2].set_ylabel("MAE (N)")
+    ax2.set_ylabel("OOD flagged (%)")
+    axes[2].grid(alpha=.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_roll_runs(runs: dict, roll_deg: float, t_roll_s: float = 1.5, ceiling_N: float = 0.45):
+    """The closed-loop roll runs side by side (``runs``: label → (ControlResult, twin))."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(runs), figsize=(6.5 * len(runs), 3.4), sharey=True,
+                             squeeze=False)
+    for ax, (label, (res, _tw)) in zip(axes[0], runs.items()):
+        res.plot(ax, title=f"roll to {roll_deg:.0f}° at {t_roll_s:g} s, camera {label}: "
+                           f"{res.stop_reason}")
+        ax.axhline(ceiling_N, color="k", lw=0.6, ls=":")
+    fig.tight_layout()
+    return fig
