@@ -151,7 +151,10 @@ def make_model(config: ModelConfig, *, random_state: int = 0, epochs: int | None
                dropout_reading: str = "keep"):
     """The estimator (without scaler) for a :class:`ModelConfig`."""
     if config.method == "SVR":
-        return MultiOutputRegressor(LinearSVR(tol=1e-3, max_iter=20000, dual="auto",
+        # The features of a 1-D family of shapes are nearly collinear, so liblinear's dual
+        # solver needs many passes: at 20 000 iterations it stops unconverged on all three
+        # rows; 1e6 converges (about 30 s for 106 features).
+        return MultiOutputRegressor(LinearSVR(tol=1e-3, max_iter=1_000_000, dual="auto",
                                               random_state=random_state))
     return DenseForceRegressor(layers=config.layers, batch_norm=config.batch_norm,
                                dropout=config.dropout, dropout_reading=dropout_reading,
