@@ -330,3 +330,78 @@ def test_acquisition_end_to_end_through_firmware(sim_board, tmp_path):
         assert (result.path / "meta.json").exists()
     finally:
         link.close()
+
+
+CONTROL_LOOP_SCRIPT = """
+import sys, time
+from types import SimpleNamespace
+from cflab.control import PDConfig, step_reference
+from cflab.control.loop import SafetyConfig, TruthFrameEstimator, run_loop
+from cflab.hardware.serial_link import SerialLink, SerialLinkConfig
+from cflab.sim.manipulator import ManipulatorConfig, open_manipulator_twin
+
+link = SerialLink(SerialLinkConfig(port=sys.argv[1], timeout_s=3.0))
+plant = open_manipulator_twin(ManipulatorConfig(render=False), seed=0)
+
+
+class FirmwareAndPlantMotor:
+    # every command goes to the firmware (the physical effect under test) and to the twin's
+    # plant (so the loop has a force to close on)
+    def set_pwm(self, pwm):
+        link.motor.set_pwm(pwm)
+        plant.motor.set_pwm(pwm)
+
+    def stop(self):
+        link.motor.stop()
+        plant.motor.stop()
+
+
+class PacedClock:
+    # the twin's time advanced in step with the wall clock
+    def now_s(self):
+        return plant.clock.now_s()
+
+    def sleep(self, dt_s):
+        time.sleep(dt_s)
+        plant.clock.sleep(dt_s)
+
+
+rig = SimpleNamespace(camera=plant.camera, motor=FirmwareAndPlantMotor(), clock=PacedClock(),
+                      heartbeat=None, config=None, backend="hardware", twin=plant.twin,
+                      ground_truth=plant.ground_truth)
+print("READY", flush=True)
+run_loop(rig, TruthFrameEstimator(0.005, 0), step_reference(0.2, 120.0),
+         PDConfig(kp_pwm_per_N=2000.0, kd_pwm_s_per_N=25.0, period_s=0.1),
+         safety=SafetyConfig(ood_guard=False))
+"""
+
+
+def test_control_loop_through_firmware_then_killed_watchdog_stops_motor(sim_board):
+    """The control loop (cflab.control.run_loop) drives the real firmware's PWM through the
+    serial driver for a few seconds; SIGKILL of the loop's process → the watchdog zeroes the
+    motor output 300 ms after the last command line."""
+    proc = subprocess.Popen([sys.executable, "-c", CONTROL_LOOP_SCRIPT, sim_board.port],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "READY", proc.stderr.read()
+        i = sim_board.poll()
+        time.sleep(4.0)  # the loop runs: PWM commands every 100 ms
+        assert proc.poll() is None, proc.stderr.read()
+        commands = [e for e in sim_board.lines(i, "RX") if b" PWM " in e.value]
+        assert len(commands) >= 15, len(commands)  # ~10 per second of control
+        assert sim_board.duty_changes(i), "the loop never changed the motor duty"
+        assert sim_board.duty() != 0  # pushing toward the 0.2 N reference
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=5)
+        deadline = time.monotonic() + 5.0
+        while sim_board.duty() != 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        changes = sim_board.duty_changes(i)
+        assert changes[-1][1] == 0
+        last_rx = [e for e in sim_board.lines(i, "RX")][-1]
+        silent_ms = (changes[-1][0] - last_rx.cycle) / CYCLES_PER_MS
+        assert 300.0 <= silent_ms <= 310.0, silent_ms
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
