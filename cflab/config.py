@@ -25,6 +25,11 @@ from typing import Any
 
 import tomli_w
 
+from ._validate import check as _check
+from ._validate import finite as _finite
+from ._validate import nonneg as _nonneg
+from ._validate import positive as _positive
+
 __all__ = [
     "CameraConfig",
     "CatheterConfig",
@@ -47,26 +52,6 @@ __all__ = [
 ]
 
 BACKENDS = ("twin", "hardware")
-
-
-def _check(cond: bool, name: str, msg: str, value: Any) -> None:
-    if not cond:
-        raise ValueError(f"{name} {msg}, got {value!r}")
-
-
-def _finite(name: str, value: Any) -> None:
-    _check(isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value),
-           name, "must be a finite number", value)
-
-
-def _positive(name: str, value: Any) -> None:
-    _finite(name, value)
-    _check(value > 0, name, "must be > 0", value)
-
-
-def _nonneg(name: str, value: Any) -> None:
-    _finite(name, value)
-    _check(value >= 0, name, "must be >= 0", value)
 
 
 @dataclass(frozen=True)

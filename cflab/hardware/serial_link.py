@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import serial
 
+from .._validate import check as _check
 from ..config import StageConfig
 from ..devices import DeviceError, LinkLostError, TravelLimitError
 from . import protocol as P
@@ -78,11 +79,6 @@ class DeviceTravelLimitError(DeviceErrorCode, TravelLimitError):
 
 class ProtocolVersionError(DeviceError):
     """The board does not speak this driver's protocol version (or is not a cflab board)."""
-
-
-def _check(cond: bool, name: str, msg: str, value) -> None:
-    if not cond:
-        raise ValueError(f"{name} {msg}, got {value!r}")
 
 
 @dataclass(frozen=True)
