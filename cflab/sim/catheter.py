@@ -128,7 +128,9 @@ def _n_points(value) -> int:
 class _Rod:
     """Discrete planar elastica with ``n`` segment angles (see module docstring)."""
 
-    def __init__(self, length_m: float, ei_Nm2: float, n_segments: int, stiffening_m: float):
+    def __init__(self, length_m: float, ei_Nm2: float, n_segments: int, stiffening_m: float,
+                 kappa0_per_m: float = 0.0):
+        self.kappa0 = float(kappa0_per_m)  # natural curvature (1/m): moment M(κ − κ0)
         self.length_m = length_m
         self.ei = ei_Nm2
         self.a = stiffening_m
@@ -148,7 +150,7 @@ class _Rod:
     def bending(self, theta: np.ndarray):
         """Bending gradient ``dE/dtheta`` (N m), Hessian diagonal and off-diagonal (N m)."""
         d = np.diff(theta, prepend=0.0)
-        kappa = d * self.inv_ell
+        kappa = d * self.inv_ell - self.kappa0
         if self.linear:
             m = self.ei * kappa
             diag = self.diag_lin.copy()
@@ -163,11 +165,15 @@ class _Rod:
         return grad, diag, off
 
     def bending_energy(self, theta: np.ndarray) -> float:
-        kappa = np.diff(theta, prepend=0.0) * self.inv_ell
+        kappa = np.diff(theta, prepend=0.0) * self.inv_ell - self.kappa0
         w = 0.5 * kappa * kappa
         if not self.linear:
             w = w + self.a * np.abs(kappa) ** 3 / 3.0
         return float(self.ei * np.dot(self.ell, w))
+
+    def natural_theta(self) -> np.ndarray:
+        """Segment angles of the unloaded shape (a circular arc ``θ = κ0 s``), rad."""
+        return self.kappa0 * (np.arange(self.n) + 0.5) * self.h
 
     def nodes(self, theta: np.ndarray) -> np.ndarray:
         """Node positions (N+1, 2) in metres, base first."""

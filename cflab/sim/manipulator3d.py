@@ -125,40 +125,6 @@ def prebent_kappa_per_m(knob_rad: float, length_m: float, config: AdaptiveImagin
 
 
 # ------------------------------------------------------------------------ pre-bent mechanics
-class _PrebentRod(_Rod):
-    """Discrete elastica with a uniform natural curvature: moment ``M(κ − κ0)``."""
-
-    def __init__(self, length_m, ei_Nm2, n_segments, stiffening_m, kappa0_per_m):
-        super().__init__(length_m, ei_Nm2, n_segments, stiffening_m)
-        self.kappa0 = float(kappa0_per_m)
-
-    def natural_theta(self) -> np.ndarray:
-        """Segment angles of the unloaded (circular-arc) shape, rad."""
-        return self.kappa0 * (np.arange(self.n) + 0.5) * self.h
-
-    def bending(self, theta):
-        d = np.diff(theta, prepend=0.0)
-        kappa = d * self.inv_ell - self.kappa0
-        if self.linear:
-            m = self.ei * kappa
-            diag, off = self.diag_lin.copy(), self.off_lin
-        else:
-            ak = self.a * np.abs(kappa)
-            m = self.ei * kappa * (1.0 + ak)
-            k = self.ei * (1.0 + 2.0 * ak) * self.inv_ell
-            diag = k + np.append(k[1:], 0.0)
-            off = -k[1:]
-        grad = m - np.append(m[1:], 0.0)
-        return grad, diag, off
-
-    def bending_energy(self, theta) -> float:
-        kappa = np.diff(theta, prepend=0.0) * self.inv_ell - self.kappa0
-        w = 0.5 * kappa * kappa
-        if not self.linear:
-            w = w + self.a * np.abs(kappa) ** 3 / 3.0
-        return float(self.ei * np.dot(self.ell, w))
-
-
 class PrebentContactSolver(RodContactSolver):
     """:class:`RodContactSolver` for a shaft with natural curvature ``kappa0_per_m`` (1/m).
 
@@ -173,8 +139,8 @@ class PrebentContactSolver(RodContactSolver):
         if not math.isfinite(self._kappa0):
             raise ValueError(f"kappa0_per_m must be finite, got {kappa0_per_m!r}")
         super().__init__(length_m, ei_Nm2, face, **kw)
-        self._rod = _PrebentRod(self.length_m, self.ei_Nm2, self.n_segments, self.stiffening_m,
-                                self._kappa0)
+        self._rod = _Rod(self.length_m, self.ei_Nm2, self.n_segments, self.stiffening_m,
+                         self._kappa0)
         self._set_r0()
         self._reset_warm()
 
@@ -200,7 +166,7 @@ class PrebentContactSolver(RodContactSolver):
     def _reset_warm(self):
         super()._reset_warm()
         rod = getattr(self, "_rod", None)
-        if isinstance(rod, _PrebentRod) and rod.kappa0 != 0.0:
+        if rod is not None and rod.kappa0 != 0.0:
             self._theta = rod.natural_theta()
             self._straight = False
 
