@@ -34,6 +34,18 @@ def _link(board: SimBoard, **kw) -> SerialLink:
     return SerialLink(SerialLinkConfig(port=board.port, **kw))
 
 
+def _wait_for_watchdog_stop(board: SimBoard, index: int):
+    """Wait (at most 5 s wall) until the motor duty is 0; return the duty changes since
+    ``index`` and the simulated time from the last line the firmware received to the stop, ms."""
+    deadline = time.monotonic() + 5.0
+    while board.duty() != 0 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    changes = board.duty_changes(index)
+    assert changes and changes[-1][1] == 0
+    last_rx = board.lines(index, "RX")[-1]
+    return changes, (changes[-1][0] - last_rx.cycle) / CYCLES_PER_MS
+
+
 class RawPort:
     """Hand-made request lines on the board's pty."""
 
@@ -128,13 +140,9 @@ def test_watchdog_zeroes_motor_when_host_goes_silent(sim_board):
         i = sim_board.poll()
         link.motor.set_pwm(150)
         assert sim_board.duty() == 150
-        deadline = time.monotonic() + 5.0
-        while sim_board.duty() != 0 and time.monotonic() < deadline:
-            time.sleep(0.02)
-        changes = sim_board.duty_changes(i)
-        assert changes[-1][1] == 0 and [d for _, d in changes] == [150, 0]
-        rx = [e for e in sim_board.lines(i, "RX") if b" PWM 150 " in e.value]
-        silent_ms = (changes[-1][0] - rx[-1].cycle) / CYCLES_PER_MS
+        changes, silent_ms = _wait_for_watchdog_stop(sim_board, i)
+        assert [d for _, d in changes] == [150, 0]
+        assert b" PWM 150 " in sim_board.lines(i, "RX")[-1].value  # the host went silent after it
         assert 300.0 <= silent_ms <= 310.0, silent_ms
         assert link.ping()[2] & 4, "watchdog flag"
     finally:
@@ -302,13 +310,7 @@ def test_watchdog_stops_motor_after_host_process_is_killed(sim_board, tmp_path):
         assert sim_board.duty() == 200 and sim_board.duty_changes(i) == []
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=5)
-        deadline = time.monotonic() + 5.0
-        while sim_board.duty() != 0 and time.monotonic() < deadline:
-            time.sleep(0.02)
-        changes = sim_board.duty_changes(i)
-        assert changes and changes[-1][1] == 0
-        last_rx = [e for e in sim_board.lines(i, "RX")][-1]
-        silent_ms = (changes[-1][0] - last_rx.cycle) / CYCLES_PER_MS
+        _, silent_ms = _wait_for_watchdog_stop(sim_board, i)
         assert 300.0 <= silent_ms <= 310.0, silent_ms
     finally:
         if proc.poll() is None:
@@ -393,13 +395,7 @@ def test_control_loop_through_firmware_then_killed_watchdog_stops_motor(sim_boar
         assert sim_board.duty() != 0  # pushing toward the 0.2 N reference
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=5)
-        deadline = time.monotonic() + 5.0
-        while sim_board.duty() != 0 and time.monotonic() < deadline:
-            time.sleep(0.02)
-        changes = sim_board.duty_changes(i)
-        assert changes[-1][1] == 0
-        last_rx = [e for e in sim_board.lines(i, "RX")][-1]
-        silent_ms = (changes[-1][0] - last_rx.cycle) / CYCLES_PER_MS
+        _, silent_ms = _wait_for_watchdog_stop(sim_board, i)
         assert 300.0 <= silent_ms <= 310.0, silent_ms
     finally:
         if proc.poll() is None:
