@@ -39,8 +39,14 @@ def run() -> list[Result]:
                       cycle(algorithm1_points, skip_px=skip, threshold=100), n=200)
         fast = measure(f"features: algorithm1 fast skip {skip}",
                        cycle(algorithm1_points_fast, skip_px=skip, threshold=100), n=2000)
-        fast.remark = f"{ref.median_s / fast.median_s:.1f}x the reference"
-        res += [ref, fast]
+        fast.remark = (f"{ref.median_s / fast.median_s:.1f}x the reference, numba-compiled scan "
+                       f"(target: >= 10x and < 0.1 ms)")
+        vec = measure(f"features: algorithm1 fast numpy skip {skip}",
+                      cycle(algorithm1_points_fast, skip_px=skip, threshold=100, engine="numpy"),
+                      n=2000)
+        vec.remark = (f"{ref.median_s / vec.median_s:.1f}x the reference "
+                      f"(vectorised, engine='numpy')")
+        res += [ref, fast, vec]
     rob = measure("features: robust centreline", cycle(centreline_points), n=300)
     rob.remark = (f"{rob.median_s / res[1].median_s:.0f}x fast algorithm1 (skip 15), "
                   f"{rob.median_s / res[0].median_s:.1f}x the reference")

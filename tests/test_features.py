@@ -46,7 +46,11 @@ def perturbed_frames():
     return frames
 
 
-def test_fast_equals_reference_on_every_twin_frame(twin_dataset):
+ENGINES = ("compiled", "numpy")
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_fast_equals_reference_on_every_twin_frame(twin_dataset, engine):
     straight = algorithm1_points(twin_dataset.read_image(0), 5, 100)
     bent = algorithm1_points(twin_dataset.read_image(len(twin_dataset) - 1), 5, 100)
     assert bent[-1, 0] < straight[-1, 0] - 30, "data set must span straight to deflected"
@@ -55,19 +59,22 @@ def test_fast_equals_reference_on_every_twin_frame(twin_dataset):
         img = twin_dataset.read_image(i)
         for skip in SKIPS:
             ref = algorithm1_points(img, skip, 100)
-            fast = algorithm1_points_fast(img, skip, 100)
+            fast = algorithm1_points_fast(img, skip, 100, engine=engine)
             assert np.array_equal(ref, fast), (i, skip)
 
 
 @pytest.mark.parametrize("kw", [{}, {"restart_offset_px": 5}, {"restart_offset_px": 0},
                                 {"restart_offset_px": -3, "on_miss": "rescan"},
                                 {"restart_offset_px": 60, "on_miss": "rescan"}])
-def test_fast_equals_reference_on_perturbed_frames(perturbed_frames, kw):
+@pytest.mark.parametrize("engine", ENGINES)
+def test_fast_equals_reference_on_perturbed_frames(perturbed_frames, kw, engine):
+    kw = {**kw, "engine": engine}
     for k, img in enumerate(perturbed_frames):
         for skip in SKIPS:
             for thr in (60, 100, 140):
                 try:
-                    ref = algorithm1_points(img, skip, thr, **kw)
+                    ref = algorithm1_points(img, skip, thr, **{k: v for k, v in kw.items()
+                                                               if k != "engine"})
                 except CatheterNotFoundError:
                     with pytest.raises(CatheterNotFoundError):
                         algorithm1_points_fast(img, skip, thr, **kw)
@@ -81,7 +88,8 @@ def test_bgr_input_gives_the_same_points(twin_dataset):
     g = twin_dataset.read_image(100)
     bgr = cv2.merge([g, np.clip(g.astype(int) + 7, 0, 255).astype(np.uint8), g])
     ref = algorithm1_points(bgr, 15, 100)
-    assert np.array_equal(ref, algorithm1_points_fast(bgr, 15, 100))
+    for engine in ENGINES:
+        assert np.array_equal(ref, algorithm1_points_fast(bgr, 15, 100, engine=engine))
     assert np.array_equal(algorithm1_points(g[:, :, None], 15, 100), algorithm1_points(g, 15, 100))
 
 
@@ -108,8 +116,11 @@ def test_algorithm1_rule_on_a_drawn_frame():
 def test_errors():
     with pytest.raises(CatheterNotFoundError):
         algorithm1_points(np.full((50, 50), 255, np.uint8), 5, 100)
-    with pytest.raises(CatheterNotFoundError):
-        algorithm1_points_fast(np.full((50, 50), 255, np.uint8), 5, 100)
+    for engine in ENGINES:
+        with pytest.raises(CatheterNotFoundError):
+            algorithm1_points_fast(np.full((50, 50), 255, np.uint8), 5, 100, engine=engine)
+    with pytest.raises(ValueError, match="engine"):
+        algorithm1_points_fast(np.zeros((50, 50), np.uint8), 5, 100, engine="cuda")
     assert issubclass(CatheterNotFoundError, ValueError)
     for fn in (algorithm1_points, algorithm1_points_fast):
         with pytest.raises(ValueError, match="uint8"):

@@ -16,7 +16,8 @@ The thesis's pseudo-code (Algorithm 1, Fig 3.3)::
 Two implementations of the same rule:
 
 * :func:`algorithm1_points` — the reference, a readable transcription with pure Python loops;
-* :func:`algorithm1_points_fast` — vectorised (numpy), returning exactly the same points.
+* :func:`algorithm1_points_fast` — the same rule, fast (a numba-compiled scan by default, or fully
+  vectorised numpy), returning exactly the same points.
 
 Choices where the pseudo-code is ambiguous (parameters of both functions)
 --------------------------------------------------------------------------
@@ -50,6 +51,7 @@ raises :class:`CatheterNotFoundError`.
 from __future__ import annotations
 
 import bisect
+import functools
 import logging
 from typing import NamedTuple
 
@@ -181,26 +183,76 @@ def algorithm1_points(image: np.ndarray, skip_px: int = 15, threshold: float = 1
             break
         j = min(max(row - offset, 0), height)  # restart row (clipped to the frame)
     if not points:
-        raise CatheterNotFoundError(
-            f"Algorithm 1: no catheter pixel (grey <= {threshold:g}) in the first search column "
-            f"(x = 0) of a {width}x{height} frame")
+        raise _not_found(threshold, width, height)
     out = np.asarray(points, dtype=float)
     return (out, paths) if return_paths else out
 
 
-def algorithm1_points_fast(image: np.ndarray, skip_px: int = 15, threshold: float = 100, *,
-                           restart_offset_px: int = 30, on_miss: str = "stop") -> np.ndarray:
-    """Algorithm 1, vectorised: the same points as :func:`algorithm1_points`, faster.
+_ENGINES = ("compiled", "numpy")
 
-    Only the search columns are converted to grey and thresholded; the catheter pixels of all
-    search columns are listed once (sorted flat indices ``column·H + row``), and each column's
-    search "first catheter pixel at or below the restart row" is one bisection in that list
-    (cost: one strided compare of the search columns plus O(dark pixels · log)).
+
+def _scan_columns(cols, level, offset, rescan, rows_out):
+    """Algorithm 1's column scan over a grey ``(H, m)`` array of the search columns; writes the
+    found rows into ``rows_out`` and returns how many. Plain Python: compiled by
+    :func:`_compiled_scan` (never called uncompiled by the library)."""
+    height, m = cols.shape
+    n = 0
+    j = 0
+    for k in range(m):
+        row = -1
+        for y in range(j, height):
+            if cols[y, k] <= level:
+                row = y
+                break
+        if row < 0 and rescan and j > 0:
+            for y in range(0, j):
+                if cols[y, k] <= level:
+                    row = y
+                    break
+        if row < 0:
+            break
+        rows_out[n] = row
+        n += 1
+        j = row - offset if row > offset else 0
+        if j > height:
+            j = height
+    return n
+
+
+@functools.cache
+def _compiled_scan():
+    """:func:`_scan_columns` compiled with numba (imported and compiled on first use; the
+    machine code is cached on disk beside this module). Compiled by hand-written loop because
+    the rule is sequential — each column's search starts from the previous column's point — so
+    no numpy/OpenCV call expresses it without reading every row of every search column; the
+    loop reads only the pixels the reference reads."""
+    import numba
+
+    return numba.njit(cache=True, nogil=True)(_scan_columns)
+
+
+def algorithm1_points_fast(image: np.ndarray, skip_px: int = 15, threshold: float = 100, *,
+                           restart_offset_px: int = 30, on_miss: str = "stop",
+                           engine: str = "compiled") -> np.ndarray:
+    """Algorithm 1, fast: the same points as :func:`algorithm1_points`.
+
+    Only the search columns are read (as a strided view; a BGR frame has only its search
+    columns converted to grey with the same ``cv2.cvtColor``), and the threshold is applied
+    on the fly: a pixel is a catheter pixel iff ``grey <= floor(threshold)`` (the same set as
+    the reference's ``cv2.threshold`` for integer grey levels).
 
     Parameters
     ----------
     image, skip_px, threshold, restart_offset_px, on_miss
         As :func:`algorithm1_points`.
+    engine : {"compiled", "numpy"}
+        ``"compiled"`` (default): the sequential column scan compiled with numba — it reads
+        only the pixels the reference reads (first call in a process loads the on-disk
+        compilation cache, or compiles in about a second). ``"numpy"``: fully vectorised —
+        one strided compare of all search columns, the catheter pixels listed once as sorted
+        column-major indices, and each column's search one bisection in that list; no
+        compiler needed, but about 5x slower than ``"compiled"`` on 640x480 frames because
+        it reads every row of every search column (``make bench`` prints both).
 
     Returns
     -------
@@ -210,17 +262,40 @@ def algorithm1_points_fast(image: np.ndarray, skip_px: int = 15, threshold: floa
     Raises
     ------
     CatheterNotFoundError, ValueError
-        As :func:`algorithm1_points`.
+        As :func:`algorithm1_points`; ``ValueError`` also for an unknown ``engine``.
     """
     skip_px, threshold, offset = _check_params(skip_px, threshold, restart_offset_px, on_miss)
+    if engine not in _ENGINES:
+        raise ValueError(f"engine must be one of {_ENGINES}, got {engine!r}")
     image = _check_image(image)
     height, width = image.shape[:2]
     if image.ndim == 3:  # grey of the search columns only (cvtColor is per-pixel: same values)
         cols = cv2.cvtColor(np.ascontiguousarray(image[:, ::skip_px]), cv2.COLOR_BGR2GRAY)
     else:
         cols = image[:, ::skip_px]
-    # grey <= threshold  <=>  grey <= floor(threshold) for integer grey levels (uint8 compare)
-    dark = cols <= int(np.floor(threshold))  # (H, m); column k is image column k·skip
+    # grey <= threshold  <=>  grey <= floor(threshold) for integer grey levels
+    level = int(np.floor(threshold))
+    if engine == "compiled":
+        rows = np.empty(cols.shape[1], dtype=np.int64)
+        n = _compiled_scan()(cols, level, offset, on_miss == "rescan", rows)
+        if n == 0:
+            raise _not_found(threshold, width, height)
+        out = np.empty((n, 2))
+        out[:, 0] = np.arange(0, n * skip_px, skip_px)
+        out[:, 1] = rows[:n]
+        return out
+    return _scan_numpy(cols, skip_px, level, offset, on_miss, threshold, width, height)
+
+
+def _not_found(threshold: float, width: int, height: int) -> CatheterNotFoundError:
+    return CatheterNotFoundError(
+        f"Algorithm 1: no catheter pixel (grey <= {threshold:g}) in the first search column "
+        f"(x = 0) of a {width}x{height} frame")
+
+
+def _scan_numpy(cols, skip_px, level, offset, on_miss, threshold, width, height) -> np.ndarray:
+    """The ``engine="numpy"`` scan of :func:`algorithm1_points_fast`."""
+    dark = cols <= level  # (H, m); column k is image column k·skip
     m = dark.shape[1]
     nz = np.flatnonzero(dark)  # row-major: row·m + k
     key = (nz % m) * height + nz // m  # column-major: k·H + row
@@ -250,9 +325,7 @@ def algorithm1_points_fast(image: np.ndarray, skip_px: int = 15, threshold: floa
         if j > height:
             j = height
     if not xs:
-        raise CatheterNotFoundError(
-            f"Algorithm 1: no catheter pixel (grey <= {threshold:g}) in the first search column "
-            f"(x = 0) of a {width}x{height} frame")
+        raise _not_found(threshold, width, height)
     out = np.empty((len(xs), 2))
     out[:, 0] = xs
     out[:, 1] = ys

@@ -4,7 +4,8 @@ Three point extractors take an 8-bit grey or BGR frame and return a ``(k, 2)`` f
 (x, y) pixels (x right, y down), ordered from the left border to the tip:
 
 * :func:`algorithm1_points` — Algorithm 1 of the thesis, reference transcription (Python loops);
-* :func:`algorithm1_points_fast` — the same rule vectorised (identical points);
+* :func:`algorithm1_points_fast` — the same rule, fast: a numba-compiled scan, or vectorised
+  numpy with ``engine="numpy"`` (identical points);
 * :func:`centreline_points` — robust segmentation + sub-pixel centreline (future work 1).
 
 :class:`FeatureSettings` turns the points into a fixed-length flat vector
