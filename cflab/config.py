@@ -161,14 +161,16 @@ class ContactConfig:
     face_angle_deg : float
         Tilt of the face normal from the +y (bending) axis toward −x; 0 pushes purely laterally.
     mu : float
-        Coulomb friction coefficient between tip and face.
+        Coulomb friction coefficient between tip and face (the thesis gives none; 0.1, a
+        smooth/wet contact, is also the control surface's — the manipulator twin uses this
+        contact — so the estimator sees the same friction cone in the data set and the loop).
     gap_m : float
         Normal gap between the unloaded tip and the face at stage position 0 (0: first contact
         at the first sample).
     """
 
     face_angle_deg: float = 55.0
-    mu: float = 0.3
+    mu: float = 0.1
     gap_m: float = 0.0
     face_centre_offset_m: float = -0.010
 
@@ -190,7 +192,9 @@ class StageConfig:
     microsteps_per_rev : int
         Driver setting; the thesis uses 1600.
     lead_m : float
-        Lead-screw travel per revolution.
+        Lead-screw travel per revolution (the thesis does not give it; 10 mm makes the
+        thesis's 2000 × 3 micro-steps a 37.5 mm sweep that reaches about 0.38 N, above the
+        control experiments' 0.3 N top level, so the estimator never extrapolates there).
     microsteps_per_sample : int
         Micro-steps commanded per acquisition sample (the thesis: 3).
     min_m, max_m : float
@@ -202,7 +206,7 @@ class StageConfig:
     """
 
     microsteps_per_rev: int = 1600
-    lead_m: float = 0.008
+    lead_m: float = 0.010
     microsteps_per_sample: int = 3
     min_m: float = -0.005
     max_m: float = 0.040

@@ -57,7 +57,7 @@ def check(points, poly, cap, what):
 PERTURBATIONS = {
     "plain": None,
     "gradient": RenderExtras(lighting_gradient=(-0.9, 0.5)),
-    "distractors": RenderExtras(blobs=(((20, 110), 15, 20), ((200, 140), 11, 10),
+    "distractors": RenderExtras(blobs=(((20, 110), 15, 20), ((250, 100), 11, 10),
                                        ((470, 300), 30, 15), ((330, 420), 8, 25))),
     "both": RenderExtras(lighting_gradient=(0.7, -0.8), blobs=(((120, 230), 13, 25),)),
 }

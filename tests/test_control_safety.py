@@ -10,7 +10,7 @@ import pytest
 from cflab.control import PDConfig, SafetyConfig, run_loop, step_reference
 from cflab.sim.manipulator import open_manipulator_twin
 
-PD = PDConfig(2800, 150, period_s=0.1)
+PD = PDConfig(1300, 35, period_s=0.1)  # about the gains tune_gains finds at 100 ms
 
 
 class RaiseAfter:

@@ -30,11 +30,11 @@ def test_config_validation():
         ManipulatorConfig(dead_band_pwm=300)
     with pytest.raises(ValueError, match="physics_dt_s"):
         ManipulatorConfig(physics_dt_s=0.03)
-    assert ManipulatorConfig().max_speed_m_per_s == pytest.approx(130 / 60 * 0.008)
+    assert ManipulatorConfig().max_speed_m_per_s == pytest.approx(130 / 60 * 0.060)
 
 
 def test_full_duty_speed_clamp_sign_and_dead_band():
-    rig = open_manipulator_twin(fast())
+    rig = open_manipulator_twin(fast(travel_min_m=-0.1, travel_max_m=0.1))  # no end stop in reach
     rig.motor.set_pwm(1000)  # clamped to 255
     assert rig.motor.last_pwm == 255 and rig.motor.direction == 1
     rig.clock.sleep(0.4)

@@ -47,7 +47,7 @@ def test_config_validation_names_the_field():
 
 
 def test_stage_limits_in_steps():
-    assert stage_limits_steps(StageConfig()) == (-1000, 8000)
+    assert stage_limits_steps(StageConfig()) == (-800, 6400)  # -5 mm and 40 mm at 6.25 µm per micro-step
 
 
 def test_views_implement_device_protocols(board):
@@ -56,8 +56,8 @@ def test_views_implement_device_protocols(board):
         assert isinstance(link.stage, Stage)
         assert isinstance(link.motor, InsertionMotor)
         assert isinstance(link.heartbeat, Heartbeat)
-        assert link.stage.step_m == pytest.approx(5e-6)
-        assert board.limits_steps == (-1000, 8000) and board.settle_ms == 0
+        assert link.stage.step_m == pytest.approx(6.25e-6)
+        assert board.limits_steps == (-800, 6400) and board.settle_ms == 0
     finally:
         link.close()
 

@@ -26,7 +26,7 @@ def test_devices_implement_protocols():
 def test_stage_steps_and_limits():
     rig = open_rig()
     st = rig.stage
-    assert st.step_m == pytest.approx(0.008 / 1600)
+    assert st.step_m == pytest.approx(0.010 / 1600)
     t0 = rig.clock.now_s()
     st.move_steps(3)
     assert st.position_steps == 3 and rig.clock.now_s() > t0

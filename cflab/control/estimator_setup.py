@@ -5,7 +5,7 @@ training workflow :func:`cflab.models.workflow.train_estimator` when it is avail
 a minimal built-in path with the same recipe (chapter-4 configuration ``CH4_ESTIMATOR``:
 Algorithm 1 skip 10, one hidden layer, MSE, EarlyStopping) on ``data_dir/uniplanar``,
 acquiring that data set on the twin first if it is missing (``quick``: 400 samples at 15
-micro-steps each, same 0…30 mm travel as the thesis's 2000 × 3).
+micro-steps each, same 0…37.5 mm travel as the thesis's 2000 × 3 at 10 mm lead).
 """
 
 from __future__ import annotations

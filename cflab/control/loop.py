@@ -8,9 +8,9 @@ integrates the physics) and hardware (:class:`WallClock`: ``sleep`` until the ne
 Safety (:class:`SafetyConfig`), checked every tick *before* a command is sent; any trip stops
 the loop with ``result.stop_reason`` and drives the catheter out (:func:`_retract`):
 
-* ``ceiling``: the estimate — or its extrapolation over one period plus the frame latency at
-  the current rate of rise (``lookahead``) — exceeds ``ceiling_N`` (0.45 N, the perforation
-  bound);
+* ``ceiling``: the estimate — or its extrapolation over one period plus the frame latency
+  plus the motor's reaction time at the current rate of rise (``lookahead``, on by default) —
+  exceeds ``ceiling_N`` (0.45 N, the perforation bound);
 * ``catheter_lost``: the estimator raises :class:`cflab.vision.CatheterNotFoundError`;
 * ``nan_estimate``: a non-finite estimate;
 * ``frozen_frames``: the camera returned an identical frame ``max_repeated_frames + 1`` times
@@ -58,10 +58,14 @@ class SafetyConfig:
     ceiling_N : float
         Force ceiling on the estimate (0.45 N: perforation risk above it).
     lookahead : bool
-        Also trip when ``F_est + max(dF_est/dt, 0)·(period + frame_latency_s)`` exceeds the
-        ceiling (the force keeps rising until the next command lands).
+        Also trip when ``F_est + max(dF_est/dt, 0)·(period + frame_latency_s + reaction_s)``
+        exceeds the ceiling: the force keeps rising until the next tick sees it, the frame
+        shows it one frame late, and the motor needs ``reaction_s`` to stop once told (on by
+        default: at 130 mm/s the force rises about 1 N/s, i.e. 0.1 N per 100 ms tick).
     frame_latency_s : float
         Camera latency used by the look-ahead (one frame at 30 frames/s).
+    reaction_s : float
+        Command latency plus the motor's stopping time, used by the look-ahead.
     rate_window_s : float
         The look-ahead's rate is the estimate's slope over this window (s), not one tick, so
         estimator noise is not differentiated at the frame rate.
@@ -88,8 +92,9 @@ class SafetyConfig:
     """
 
     ceiling_N: float = 0.45
-    lookahead: bool = False
+    lookahead: bool = True
     frame_latency_s: float = 1 / 30
+    reaction_s: float = 0.05
     rate_window_s: float = 0.1
     max_reference_N: float | None = None
     max_repeated_frames: int = 1
@@ -103,7 +108,7 @@ class SafetyConfig:
     ood_frames: int = 2
 
     def __post_init__(self) -> None:
-        for n in ("ceiling_N", "frame_latency_s", "rate_window_s", "release_N", "retract_margin_s",
+        for n in ("ceiling_N", "frame_latency_s", "reaction_s", "rate_window_s", "release_N", "retract_margin_s",
                   "retract_blind_s", "watchdog_wait_s"):
             v = getattr(self, n)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
@@ -361,8 +366,8 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
             while len(hist) > 1 and t_rel - hist[0][0] > safety.rate_window_s + 1e-9:
                 hist.pop(0)
             rate = 0.0 if len(hist) < 2 else (f_est - hist[0][1]) / (t_rel - hist[0][0])
-            predicted = f_est + (max(rate, 0.0) * (T + safety.frame_latency_s)
-                                 if safety.lookahead else 0.0)
+            horizon_s = T + safety.frame_latency_s + safety.reaction_s
+            predicted = f_est + (max(rate, 0.0) * horizon_s if safety.lookahead else 0.0)
             if f_est > safety.ceiling_N or predicted > safety.ceiling_N:
                 reason = "ceiling"
                 log.error("%s: estimate %.3f N (predicted %.3f N) above the %.3f N ceiling at "

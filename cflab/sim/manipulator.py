@@ -76,9 +76,12 @@ class ManipulatorConfig:
     no_load_rpm : float
         Gear-motor output speed at full duty (5840-31ZY: 130 RPM).
     lead_m : float
-        Lead-screw travel per revolution (default 8 mm; the thesis does not give it).
+        Lead-screw travel per revolution. The thesis gives only the motor (130 RPM); the
+        default 60 mm (130 mm/s) is chosen so that the plant can produce the thesis's measured
+        0.2 s step rise to 0.2 N (Fig 4.7): :func:`cflab.control.experiments.plant_limits`
+        reports the resulting force rates and the fastest possible rise.
     motor_time_constant_s : float
-        First-order speed time constant.
+        First-order speed time constant (20 ms, a small geared DC motor under light load).
     dead_band_pwm : int
         Duty below which the motor does not turn (static friction of the gear train).
     travel_min_m, travel_max_m : float
@@ -103,11 +106,11 @@ class ManipulatorConfig:
     """
 
     no_load_rpm: float = 130.0
-    lead_m: float = 0.008
-    motor_time_constant_s: float = 0.05
+    lead_m: float = 0.06
+    motor_time_constant_s: float = 0.02
     dead_band_pwm: int = 20
     travel_min_m: float = -0.010
-    travel_max_m: float = 0.045
+    travel_max_m: float = 0.060
     initial_gap_m: float = 0.0005
     surface_stiffness_N_per_m: float | None = None
     camera_fps: float = 30.0
@@ -144,7 +147,7 @@ class ManipulatorConfig:
 
     @property
     def max_speed_m_per_s(self) -> float:
-        """No-load insertion speed at full duty, m/s (130 RPM × 8 mm = 17.3 mm/s)."""
+        """No-load insertion speed at full duty, m/s (130 RPM × 60 mm = 130 mm/s)."""
         return self.no_load_rpm / 60.0 * self.lead_m
 
     @property
@@ -240,7 +243,20 @@ class ManipulatorTwin:
         """|F| of the latest solve, N."""
         return float(np.hypot(*self.force_N))
 
+    #: Largest stage-coordinate increment of one quasi-static rod solve, m. Between two camera
+    #: frames the fast stage can move several millimetres; the frictional contact is path
+    #: dependent and a first touch with a deep penetration can converge to a wrong (buckled)
+    #: branch, so longer moves are followed in increments of at most this size.
+    max_solve_step_m = 5e-4
+
     def _solve_rod(self, p_m: float):
+        n_sub = int(math.ceil(abs(p_m - self.stage_m) / self.max_solve_step_m - 1e-9))
+        start = self.stage_m
+        for i in range(1, n_sub):
+            self._solve_rod_once(start + (p_m - start) * i / n_sub)
+        return self._solve_rod_once(p_m)
+
+    def _solve_rod_once(self, p_m: float):
         k = self.config.surface_stiffness_N_per_m
         n = self.face.unit_normal
         if k is None:
