@@ -337,7 +337,7 @@ def test_acquisition_end_to_end_through_firmware(sim_board, tmp_path):
 CONTROL_LOOP_SCRIPT = """
 import sys, time
 from types import SimpleNamespace
-from cflab.control import PDConfig, step_reference
+from cflab.control import PDConfig, sine_reference
 from cflab.control.loop import SafetyConfig, TruthFrameEstimator, run_loop
 from cflab.hardware.serial_link import SerialLink, SerialLinkConfig
 from cflab.sim.manipulator import ManipulatorConfig, open_manipulator_twin
@@ -372,7 +372,9 @@ rig = SimpleNamespace(camera=plant.camera, motor=FirmwareAndPlantMotor(), clock=
                       heartbeat=None, config=None, backend="hardware", twin=plant.twin,
                       ground_truth=plant.ground_truth)
 print("READY", flush=True)
-run_loop(rig, TruthFrameEstimator(0.005, 0), step_reference(0.2, 120.0),
+# 0.2 N for 1 s, then a 0.2 Hz sine: about 4 s in, the reference falls at 0.1 N/s, so the motor
+# is running (retracting) when the process is killed
+run_loop(rig, TruthFrameEstimator(0.005, 0), sine_reference(0.2, 0.2, 0.2, 120.0, ramp_s=1.0),
          PDConfig(kp_pwm_per_N=2000.0, kd_pwm_s_per_N=25.0, period_s=0.1),
          safety=SafetyConfig(ood_guard=False))
 """
@@ -392,7 +394,7 @@ def test_control_loop_through_firmware_then_killed_watchdog_stops_motor(sim_boar
         commands = [e for e in sim_board.lines(i, "RX") if b" PWM " in e.value]
         assert len(commands) >= 15, len(commands)  # ~10 per second of control
         assert sim_board.duty_changes(i), "the loop never changed the motor duty"
-        assert sim_board.duty() != 0  # pushing toward the 0.2 N reference
+        assert sim_board.duty() != 0  # following the falling reference
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=5)
         _, silent_ms = _wait_for_watchdog_stop(sim_board, i)
