@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from cflab.acquisition import AcquisitionPlan, acquire
+from cflab.config import StageConfig
 from cflab.dataset import DatasetError, load_dataset
 from cflab.rigs import open_rig
 
@@ -46,7 +47,7 @@ def test_reference_dataset_layout(reference):
     assert len(ds) == N and ds.image_size == (640, 480)
     t = ds.table
     assert t["stage_steps"].tolist() == [3 * (i + 1) for i in range(N)]
-    np.testing.assert_allclose(t["stage_m"], t["stage_steps"] * 0.010 / 1600)
+    np.testing.assert_allclose(t["stage_m"], t["stage_steps"] * StageConfig().step_m)
     assert np.all(np.diff(t["t_s"]) > 0)
     assert set(t["contact"]) <= {"free", "stick", "slip"}
     meta = ds.meta
@@ -72,11 +73,11 @@ def test_refuses_different_configuration(reference, tmp_path):
 
 def test_travel_limit_stops_acquisition_cleanly(tmp_path):
     """A plan that runs past the stage's limit fails with the limit error; what was stored loads."""
-    from cflab.config import RigConfig, StageConfig
+    from cflab.config import RigConfig
     from cflab.devices import TravelLimitError
     from cflab.sim.twin import open_twin_rig
 
-    rig = open_twin_rig(RigConfig(stage=StageConfig(max_m=10 * 0.010 / 1600)))
+    rig = open_twin_rig(RigConfig(stage=StageConfig(max_m=10 * StageConfig().step_m)))
     with pytest.raises(TravelLimitError, match="outside the travel limits"):
         acquire(rig, tmp_path / "lim", AcquisitionPlan(n_samples=5), progress=False)
     assert len(load_dataset(tmp_path / "lim")) == 3  # 9 steps stored; the 4th move was refused

@@ -108,8 +108,8 @@ class SafetyConfig:
     ood_frames: int = 2
 
     def __post_init__(self) -> None:
-        for n in ("ceiling_N", "frame_latency_s", "reaction_s", "rate_window_s", "release_N", "retract_margin_s",
-                  "retract_blind_s", "watchdog_wait_s"):
+        for n in ("ceiling_N", "frame_latency_s", "reaction_s", "rate_window_s", "release_N",
+                  "retract_margin_s", "retract_blind_s", "watchdog_wait_s"):
             v = getattr(self, n)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                     or v < 0:

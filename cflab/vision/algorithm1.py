@@ -248,7 +248,7 @@ def algorithm1_points_fast(image: np.ndarray, skip_px: int = 15, threshold: floa
     engine : {"compiled", "numpy"}
         ``"compiled"`` (default): the sequential column scan compiled with numba — it reads
         only the pixels the reference reads (first call in a process loads the on-disk
-        compilation cache, or compiles in about a second). ``"numpy"``: fully vectorised —
+        compilation cache, or compiles in about half a second). ``"numpy"``: fully vectorised —
         one strided compare of all search columns, the catheter pixels listed once as sorted
         column-major indices, and each column's search one bisection in that list; no
         compiler needed, but about 5x slower than ``"compiled"`` on 640x480 frames because
@@ -274,17 +274,15 @@ def algorithm1_points_fast(image: np.ndarray, skip_px: int = 15, threshold: floa
     else:
         cols = image[:, ::skip_px]
     # grey <= threshold  <=>  grey <= floor(threshold) for integer grey levels
-    level = int(np.floor(threshold))
-    if engine == "compiled":
-        rows = np.empty(cols.shape[1], dtype=np.int64)
-        n = _compiled_scan()(cols, level, offset, on_miss == "rescan", rows)
-        if n == 0:
-            raise _not_found(threshold, width, height)
-        out = np.empty((n, 2))
-        out[:, 0] = np.arange(0, n * skip_px, skip_px)
-        out[:, 1] = rows[:n]
-        return out
-    return _scan_numpy(cols, skip_px, level, offset, on_miss, threshold, width, height)
+    scan = _compiled_scan() if engine == "compiled" else _scan_numpy
+    rows = np.empty(cols.shape[1], dtype=np.int64)
+    n = scan(cols, int(np.floor(threshold)), offset, on_miss == "rescan", rows)
+    if n == 0:
+        raise _not_found(threshold, width, height)
+    out = np.empty((n, 2))
+    out[:, 0] = np.arange(0, n * skip_px, skip_px)  # search column k is image column k·skip
+    out[:, 1] = rows[:n]
+    return out
 
 
 def _not_found(threshold: float, width: int, height: int) -> CatheterNotFoundError:
@@ -293,16 +291,16 @@ def _not_found(threshold: float, width: int, height: int) -> CatheterNotFoundErr
         f"(x = 0) of a {width}x{height} frame")
 
 
-def _scan_numpy(cols, skip_px, level, offset, on_miss, threshold, width, height) -> np.ndarray:
-    """The ``engine="numpy"`` scan of :func:`algorithm1_points_fast`."""
-    dark = cols <= level  # (H, m); column k is image column k·skip
+def _scan_numpy(cols, level, offset, rescan, rows_out) -> int:
+    """The ``engine="numpy"`` scan: same signature and result as :func:`_scan_columns`."""
+    height = cols.shape[0]
+    dark = cols <= level  # (H, m)
     m = dark.shape[1]
     nz = np.flatnonzero(dark)  # row-major: row·m + k
     key = (nz % m) * height + nz // m  # column-major: k·H + row
     key.sort()
     flat = key.tolist()
-    xs: list[int] = []
-    ys: list[int] = []
+    n = 0
     j = 0
     lo = bisect.bisect_left
     n_flat = len(flat)
@@ -311,7 +309,7 @@ def _scan_numpy(cols, skip_px, level, offset, on_miss, threshold, width, height)
         p = lo(flat, base + j)
         if p < n_flat and flat[p] < base + height:
             row = flat[p] - base
-        elif on_miss == "rescan" and j > 0:
+        elif rescan and j > 0:
             p = lo(flat, base)
             if p < n_flat and flat[p] < base + j:
                 row = flat[p] - base
@@ -319,14 +317,9 @@ def _scan_numpy(cols, skip_px, level, offset, on_miss, threshold, width, height)
                 break
         else:
             break
-        xs.append(k * skip_px)
-        ys.append(row)
+        rows_out[n] = row
+        n += 1
         j = row - offset if row > offset else 0
         if j > height:
             j = height
-    if not xs:
-        raise _not_found(threshold, width, height)
-    out = np.empty((len(xs), 2))
-    out[:, 0] = xs
-    out[:, 1] = ys
-    return out
+    return n
