@@ -9,15 +9,16 @@ from benchmarks.common import Result, measure
 
 
 def _frames(n: int = 8) -> list[np.ndarray]:
+    from cflab.acquisition import FULL_TRAVEL_MICROSTEPS
     from cflab.config import RigConfig
     from cflab.sim.twin import UniplanarTwin
 
     twin = UniplanarTwin(RigConfig(), seed=0)
     rng = np.random.default_rng(0)
     out = []
-    for _ in range(n):  # straight to fully deflected
+    for pos in np.linspace(0, FULL_TRAVEL_MICROSTEPS, n).astype(int):  # straight to fully deflected
+        twin.stage.move_steps(int(pos) - twin.stage.position_steps)
         out.append(twin.render(rng))
-        twin.stage.move_steps(6000 // (n - 1))
     return out
 
 
