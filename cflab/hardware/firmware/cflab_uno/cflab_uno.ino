@@ -43,7 +43,9 @@ static uint8_t moveLen = 0;
 
 // ---------------------------------------------------------------- motor + watchdog
 static int16_t motorPwm = 0;
-static uint32_t lastValidMs = 0;
+// Time of the last valid line, micros(): millis() advances in 1.024 ms steps (sometimes two at
+// once), which would let the watchdog fire up to about 1 ms before cfgWatchdogMs.
+static uint32_t lastValidUs = 0;
 static bool watchdogTripped = false;
 
 // ---------------------------------------------------------------- heartbeat
@@ -210,7 +212,7 @@ static void execute(uint16_t seq, char **tok, uint8_t ntok) {
   }
 
   if (!strcmp(cmd, "HELLO")) {
-    lastValidMs = millis();
+    lastValidUs = micros();
     rStart(seq);
     rWord("OK");
     rWord("CFLAB");
@@ -235,7 +237,7 @@ static void execute(uint16_t seq, char **tok, uint8_t ntok) {
     cfgStepRateHz = a[2];
     cfgSettleMs = a[3];
     cfgWatchdogMs = a[4];
-    lastValidMs = millis();
+    lastValidUs = micros();
     rStart(seq);
     rWord("OK");
     rSend(true);
@@ -244,7 +246,7 @@ static void execute(uint16_t seq, char **tok, uint8_t ntok) {
     if (stageState != STAGE_IDLE) { sendError(seq, ERR_BUSY, true); return; }
     long target = stagePos + a[0];
     if (target < cfgMinSteps || target > cfgMaxSteps) { sendError(seq, ERR_LIMIT, true); return; }
-    lastValidMs = millis();
+    lastValidUs = micros();
     moveSeq = seq;
     moveCrc = lastCrc;
     moveLen = lastLen;
@@ -264,14 +266,14 @@ static void execute(uint16_t seq, char **tok, uint8_t ntok) {
     if (a[0] < -PWM_MAX || a[0] > PWM_MAX) { sendError(seq, ERR_RANGE, true); return; }
     setMotor((int16_t)a[0]);
     watchdogTripped = false;
-    lastValidMs = millis();
+    lastValidUs = micros();
     rStart(seq);
     rWord("OK");
     rLong(motorPwm);
     rSend(true);
   } else if (!strcmp(cmd, "STOP")) {
     setMotor(0);
-    lastValidMs = millis();
+    lastValidUs = micros();
     rStart(seq);
     rWord("OK");
     rLong(0);
@@ -289,18 +291,18 @@ static void execute(uint16_t seq, char **tok, uint8_t ntok) {
       hbRateMilliHz = a[1];
       hbOn = true;
     }
-    lastValidMs = millis();
+    lastValidUs = micros();
     rStart(seq);
     rWord("OK");
     rSend(true);
   } else if (!strcmp(cmd, "HBSTOP")) {
     hbOn = false;  // the loop steps back to the rest position (0)
-    lastValidMs = millis();
+    lastValidUs = micros();
     rStart(seq);
     rWord("OK");
     rSend(true);
   } else if (!strcmp(cmd, "PING")) {
-    lastValidMs = millis();
+    lastValidUs = micros();
     rStart(seq);
     rWord("OK");
     sendStatusFields();
@@ -308,7 +310,7 @@ static void execute(uint16_t seq, char **tok, uint8_t ntok) {
   } else if (!strcmp(cmd, "ZERO")) {
     if (stageState != STAGE_IDLE) { sendError(seq, ERR_BUSY, true); return; }
     stagePos = 0;
-    lastValidMs = millis();
+    lastValidUs = micros();
     rStart(seq);
     rWord("OK");
     rLong(0);
@@ -361,12 +363,12 @@ static void handleLine(char *s, uint8_t n) {
   uint16_t seq = (uint16_t)seqv;
   bool isHello = !strcmp(tok[1], "HELLO");
   if (stageState != STAGE_IDLE && seq == moveSeq && crc == moveCrc && plen == moveLen) {
-    lastValidMs = millis();  // a retry of the running MOVE: its one reply comes when it settles
+    lastValidUs = micros();  // a retry of the running MOVE: its one reply comes when it settles
     return;
   }
   if (haveLast && seq == lastSeq && !isHello) {
     if (crc == lastCrc && plen == lastLen) {
-      lastValidMs = millis();  // a retry: the host is alive
+      lastValidUs = micros();  // a retry: the host is alive
       if (lastReplyValid) Serial.write((const uint8_t *)lastReply, strlen(lastReply));
       // else: that MOVE is still running; its reply is sent when it has settled
     } else {
@@ -450,7 +452,7 @@ static void serviceHeartbeat() {
 }
 
 static void serviceWatchdog() {
-  if (motorPwm != 0 && (uint32_t)(millis() - lastValidMs) >= (uint32_t)cfgWatchdogMs) {
+  if (motorPwm != 0 && (uint32_t)(micros() - lastValidUs) >= (uint32_t)cfgWatchdogMs * 1000UL) {
     setMotor(0);
     watchdogTripped = true;
   }
@@ -469,7 +471,7 @@ void setup() {
   hbDir = 1;
   setMotor(0);
   Serial.begin(115200);
-  lastValidMs = millis();
+  lastValidUs = micros();
 }
 
 void loop() {
