@@ -10,7 +10,7 @@ from benchmarks.common import Result, measure
 
 def run() -> list[Result]:
     from cflab.control import PDConfig, PDForceController
-    from cflab.control.estimator_setup import load_or_train_estimator
+    from cflab.experiments.prepare import load_or_train_estimator
     from cflab.sim.manipulator import open_manipulator_twin
 
     data = Path(tempfile.gettempdir()) / "cflab-bench-control"

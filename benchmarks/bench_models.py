@@ -12,7 +12,7 @@ from benchmarks.common import Result, measure
 
 
 def run() -> list[Result]:
-    from cflab.acquisition import ensure_dataset
+    from cflab.experiments.prepare import ensure_dataset
     from cflab.models import CH4_ESTIMATOR
     from cflab.models.workflow import train_estimator
 

@@ -12,8 +12,9 @@ from pathlib import Path
 
 from benchmarks.common import Result, measure
 from cflab.config import StageConfig
-from cflab.hardware.emulated_board import EmulatedBoard
-from cflab.hardware.serial_link import SerialLink, SerialLinkConfig
+from cflab.hardware.emulators.uno import EmulatedBoard
+from cflab.config import SerialPortConfig
+from cflab.hardware.serial_link import SerialLink
 
 
 def _rows(link: SerialLink, label: str, remark: str) -> list[Result]:
@@ -30,7 +31,7 @@ def run() -> list[Result]:
     stage = StageConfig()
     results: list[Result] = []
     with EmulatedBoard() as board:
-        link = SerialLink(SerialLinkConfig(port=board.port), stage)
+        link = SerialLink(SerialPortConfig(port=board.port), stage)
         try:
             results += _rows(link, "Python emulated board", "pty + thread")
         finally:
@@ -50,7 +51,7 @@ def run() -> list[Result]:
         build = build_firmware(Path(tmp))
         sim = SimBoard(build, Path(tmp))
         try:
-            link = SerialLink(SerialLinkConfig(port=sim.port, timeout_s=3.0), stage)
+            link = SerialLink(SerialPortConfig(port=sim.port, timeout_s=3.0), stage)
             try:
                 results += _rows(link, "simavr firmware", "ATmega328P @16 MHz, 115200 Bd")
             finally:

@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import config_to_dict
-from .dataset import DatasetWriter, load_dataset
-from .devices import ResumePoint, Rig
+from cflab.config import config_to_dict
+from cflab.dataset import DatasetWriter, load_dataset
+from cflab.devices import ResumePoint, Rig
 
-__all__ = ["AcquisitionPlan", "AcquisitionResult", "acquire", "ensure_dataset", "QUICK_SAMPLES",
+__all__ = ["AcquisitionPlan", "AcquisitionResult", "acquire", "QUICK_SAMPLES", "QUICK_ESTIMATOR_PLAN",
            "FULL_TRAVEL_MICROSTEPS"]
 
 #: Samples of the notebooks' quick mode (the tests): the same travel, coarser.
@@ -190,26 +190,6 @@ def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, s
     return AcquisitionResult(Path(out), plan.n_samples, plan.n_samples - done, wall, int(seed), plan)
 
 
-def ensure_dataset(path: str | Path, n_samples: int = 2000, *, seed: int = 0,
-                   backend: str = "twin", rig_file: str | Path | None = None,
-                   travel_microsteps: int = FULL_TRAVEL_MICROSTEPS, cycles: int = 0,
-                   progress: bool = False):
-    """Load the data set at ``path``, acquiring or completing it first when needed.
-
-    The plan spreads ``travel_microsteps`` over ``n_samples`` (3 per sample for the thesis's
-    2000), so a quick run covers the same deflection range with fewer samples. A folder
-    holding a different configuration (other size, seed or rig) is replaced. Lets every
-    notebook rerun on its own.
-
-    Returns
-    -------
-    cflab.dataset.Dataset
-    """
-    from .rigs import open_rig
-
-    plan = AcquisitionPlan(n_samples=n_samples,
-                           microsteps_per_sample=max(1, travel_microsteps // n_samples),
-                           cycles=cycles)
-    with open_rig(rig_file, backend=backend, seed=seed) as rig:
-        acquire(rig, path, plan, seed=seed, resume=True, overwrite=True, progress=progress)
-    return load_dataset(path)
+#: The twin data set the control notebooks train their estimator on in quick mode: 400 samples
+#: of 15 micro-steps, the same 0…37.5 mm travel as the thesis's 2000 × 3 at the 10 mm lead.
+QUICK_ESTIMATOR_PLAN = AcquisitionPlan(n_samples=400, microsteps_per_sample=15)

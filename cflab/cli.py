@@ -17,14 +17,14 @@ import logging
 import sys
 from pathlib import Path
 
-from . import __version__
+from cflab import __version__
 
 log = logging.getLogger("cflab")
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from .notebooks import list_notebooks, run_notebook
-    from .report import write_report
+    from cflab.reporting.notebooks import list_notebooks, run_notebook
+    from cflab.reporting.report import write_report
 
     params = {"QUICK": True} if args.quick else {}
     runs = []
@@ -43,8 +43,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_acquire(args: argparse.Namespace) -> int:
-    from .acquisition import AcquisitionPlan, acquire
-    from .rigs import open_rig
+    from cflab.acquisition import AcquisitionPlan, acquire
+    from cflab.rigs import open_rig
 
     backend = {"sim": "twin"}.get(args.backend, args.backend)
     plan = AcquisitionPlan(n_samples=args.n_samples, microsteps_per_sample=args.microsteps,
@@ -58,13 +58,13 @@ def _cmd_acquire(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from .models.configs import get_config
-    from .models.workflow import train_estimator
+    from cflab.models.configs import get_config
+    from cflab.models.workflow import train_estimator
 
     cfg = get_config(args.config)
     calibration = None
     if args.calibration:
-        from .vision.calibration import CameraCalibration
+        from cflab.vision.calibration import CameraCalibration
 
         calibration = CameraCalibration.load(args.calibration)
     res = train_estimator(args.dataset, cfg, seed=args.seed, epochs=args.epochs,
@@ -92,8 +92,8 @@ def _metrics_text(label: str, m: dict) -> str:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from .models.estimator import ForceEstimator
-    from .models.workflow import evaluate_estimator
+    from cflab.models.estimator import ForceEstimator
+    from cflab.models.workflow import evaluate_estimator
 
     est = ForceEstimator.load(args.model)
     res = evaluate_estimator(est, args.dataset, progress=not args.no_progress)
@@ -112,7 +112,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .report import write_report
+    from cflab.reporting.report import write_report
 
     sys.stdout.write(f"{write_report(args.figures)}\n")
     return 0
@@ -175,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from .devices import DeviceError
+    from cflab.devices import DeviceError
 
     try:
         return int(args.func(args) or 0)

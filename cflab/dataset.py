@@ -34,8 +34,9 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from . import __version__
-from ._io import atomic_write_bytes as _atomic_write
+from cflab import __version__
+from cflab._io import atomic_write_bytes as _atomic_write
+from cflab.exceptions import DatasetError  # noqa: F401
 
 __all__ = ["DatasetError", "Dataset", "DatasetWriter", "load_dataset", "REQUIRED_COLUMNS"]
 
@@ -43,10 +44,6 @@ log = logging.getLogger(__name__)
 
 REQUIRED_COLUMNS = ("index", "image", "fx_N", "fy_N")
 _FORCE_COLUMNS = ("fx_N", "fy_N", "fz_N", "fx_true_N", "fy_true_N", "fz_true_N")
-
-
-class DatasetError(ValueError):
-    """A data-set folder is malformed; the message names the file, rows or field."""
 
 
 def _fmt(v: Any) -> str:

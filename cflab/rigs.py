@@ -1,14 +1,20 @@
-"""``open_rig``: the one place that picks the twin or the bench behind the device interfaces."""
+"""``open_rig``: the one place that knows both backends — it opens the twin (:mod:`cflab.sim`) or
+the bench (:mod:`cflab.hardware`, with the virtual bench's stand-ins where a rig file asks for
+them) behind the :mod:`cflab.devices` interfaces. :func:`open_manipulator_rig` opens the
+control chapter's manipulator twins."""
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
 
-from .config import RigConfig, load_config
-from .devices import Rig
+from typing import Any
 
-__all__ = ["open_rig"]
+from cflab.config import RigConfig, load_config
+from cflab.config.twins import ManipulatorConfig
+from cflab.devices import Rig
+
+__all__ = ["open_rig", "open_manipulator_rig"]
 
 
 def open_rig(config: RigConfig | str | Path | None = None, *, backend: str | None = None,
@@ -30,8 +36,9 @@ def open_rig(config: RigConfig | str | Path | None = None, *, backend: str | Non
     Returns
     -------
     Rig
-        The twin, or a :class:`cflab.hardware.bench.BenchRig` (camera, sensor, stage, wall
-        clock, motor, heartbeat, servos ``{"roll", "knob"}``).
+        The twin, or the bench (:func:`cflab.hardware.bench.open_bench_rig`: camera, sensor,
+        stage, wall clock, motor, heartbeat, servos ``{"roll", "knob"}``; with
+        ``daq.driver = "virtual"`` the DAQ stand-in of the virtual bench).
 
     Raises
     ------
@@ -52,15 +59,54 @@ def open_rig(config: RigConfig | str | Path | None = None, *, backend: str | Non
                              "[hardware] section (serial, daq, camera, servos)")
     backend = backend or config.backend
     if backend == "twin":
-        from .sim.twin import open_twin_rig
+        from cflab.sim.twin import open_twin_rig
 
         if config.backend != "twin":
             config = dataclasses.replace(config, backend="twin")
         return open_twin_rig(config, seed)
     if backend == "hardware":
-        from .hardware.bench import open_bench_rig
+        from cflab.hardware.bench import open_bench_rig
 
         if config.backend != "hardware":
             config = dataclasses.replace(config, backend="hardware")
-        return open_bench_rig(config, base_dir=base_dir, seed=seed)
+        factory = None
+        if config.hardware is not None and config.hardware.daq.driver == "virtual":
+            from cflab.hardware.emulators.virtual_bench import virtual_nidaqmx_factory
+
+            factory = virtual_nidaqmx_factory(config, seed)
+        return open_bench_rig(config, base_dir=base_dir, nidaqmx_factory=factory)
     raise ValueError(f"backend must be 'twin' or 'hardware', got {backend!r}")
+
+
+def open_manipulator_rig(config: ManipulatorConfig | None = None, *, three_d: bool = False,
+                         rig_config: RigConfig | None = None, seed: int = 0,
+                         **options: Any) -> Rig:
+    """Open the chapter-4 manipulator twin (the control plant: insertion motor, heartbeat
+    surface, camera with latency), or with ``three_d`` the adaptive-imaging 3D twin.
+
+    Parameters
+    ----------
+    config : ManipulatorConfig, optional
+        The plant (:class:`cflab.config.twins.ManipulatorConfig`); default its defaults.
+    three_d : bool
+        Open the 3D twin (handle roll, knob, EM tracker, camera mount); ``options`` then take
+        ``tracking``, ``imaging`` (:class:`~cflab.config.twins.AdaptiveImagingConfig`),
+        ``roll_rad``, ``knob_rad``.
+    rig_config : RigConfig, optional
+        Catheter, camera and contact of the rig (default the twin's defaults).
+    seed : int
+    **options
+        ``waveform`` (heartbeat) and, for the 3D twin, the options above.
+
+    Returns
+    -------
+    Rig
+        ``camera``, ``motor``, ``heartbeat``, a simulated ``clock``; ``twin`` gives ground truth.
+    """
+    if three_d:
+        from cflab.sim.manipulator3d import open_manipulator3d_twin
+
+        return open_manipulator3d_twin(config, rig_config, seed=seed, **options)
+    from cflab.sim.manipulator import open_manipulator_twin
+
+    return open_manipulator_twin(config, rig_config, seed=seed, **options)

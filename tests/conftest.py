@@ -33,7 +33,7 @@ def estimator_data(tmp_path_factory):
 @pytest.fixture(scope="session")
 def estimator(estimator_data):
     """A real ForceEstimator trained quickly on a small twin data set (control tests)."""
-    from cflab.control.estimator_setup import load_or_train_estimator
+    from cflab.experiments.prepare import load_or_train_estimator
 
     return load_or_train_estimator(estimator_data, quick=True, seed=0)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cflab.imaging import experiments as ex
+from cflab.experiments import adaptive_imaging as ex
 
 
 @pytest.fixture(scope="module")

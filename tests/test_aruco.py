@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cflab.sim.boards import render_marker_scene
-from cflab.sim.camera import CameraModel
+from cflab.sim.targets import render_marker_scene
+from cflab.camera import CameraModel
 from cflab.vision.aruco import MarkerNotFoundError, check_parallel, draw_parallel_check
 from cflab.vision.calibration import CameraCalibration
 
@@ -29,7 +29,7 @@ def test_tilt_recovered_within_1_deg(tilt):
 def test_tolerance_decides_pass_fail_and_calibration_input():
     sc = render_marker_scene(CAM, tilt_deg=(8, 0), rng=np.random.default_rng(1), dictionary="DICT_6X6_250",
                              marker_ids=(23, 40))
-    cal = CameraCalibration(CAM.camera_matrix, CAM.dist_coeffs, CAM.image_size, 0.05)
+    cal = CameraCalibration.from_opencv(CAM.camera_matrix, CAM.dist_coeffs, CAM.image_size, 0.05)
     loose = check_parallel(sc.image, cal, sc.marker_length_m, dictionary="DICT_6X6_250", tolerance_deg=10)
     tight = check_parallel(sc.image, cal, sc.marker_length_m, dictionary="DICT_6X6_250", tolerance_deg=2)
     assert loose.passed and not tight.passed

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cflab.ftsensor import synthetic_mini40_calibration
+from cflab.devices.ftsensor import synthetic_mini40_calibration
 from cflab.hardware.ati import ATICalibrationError, load_ati_calibration, write_ati_calibration
 
 from .conftest import REPO

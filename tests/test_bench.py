@@ -12,7 +12,8 @@ from cflab.config import (HardwareConfig, PinsConfig, RigConfig, ServoConfig, lo
                           save_config)
 from cflab.dataset import load_dataset
 from cflab.devices import Camera, Clock, ForceSensor, Heartbeat, InsertionMotor, LinkLostError, Stage
-from cflab.hardware.bench import BenchRig, WallClock, virtual_bench
+from cflab.devices import Rig, WallClock
+from cflab.hardware.emulators.virtual_bench import virtual_bench
 from cflab.hardware.serial_link import SerialStage
 from cflab.rigs import open_rig
 
@@ -92,7 +93,7 @@ def test_unreachable_board_is_a_named_error_and_nothing_stays_open(vbench, tmp_p
 
 def test_open_rig_hardware_on_the_virtual_bench(vbench):
     with open_rig(vbench.rig_file, backend="hardware") as rig:
-        assert isinstance(rig, BenchRig) and rig.backend == "hardware" and rig.twin is None
+        assert isinstance(rig, Rig) and rig.backend == "hardware" and rig.twin is None
         assert isinstance(rig.stage, SerialStage) and isinstance(rig.clock, WallClock)
         for obj, proto in ((rig.camera, Camera), (rig.sensor, ForceSensor), (rig.stage, Stage),
                            (rig.clock, Clock), (rig.motor, InsertionMotor), (rig.heartbeat, Heartbeat)):
@@ -144,7 +145,7 @@ def test_acquisition_runs_unchanged_on_the_bench(vbench, tmp_path):
 
 
 def test_notebook_02_runs_on_the_virtual_bench(vbench, tmp_path):
-    from cflab.notebooks import run_notebook
+    from cflab.reporting.notebooks import run_notebook
 
     run_notebook(REPO / "notebooks" / "02_data_acquisition.ipynb", tmp_path / "o2.ipynb", {
         "BACKEND": "hardware", "RIG_FILE": str(vbench.rig_file), "QUICK": False, "N_SAMPLES": 8,
@@ -160,7 +161,7 @@ def test_notebook_02_runs_on_the_virtual_bench(vbench, tmp_path):
 def test_notebook_08_bring_up_runs_on_the_virtual_bench(tmp_path):
     import json
 
-    from cflab.notebooks import run_notebook
+    from cflab.reporting.notebooks import run_notebook
 
     run_notebook(REPO / "notebooks" / "08_bench_bring_up.ipynb", tmp_path / "o8.ipynb", {
         "QUICK": True, "DATA_DIR": str(tmp_path / "d"), "FIGURES_DIR": str(tmp_path / "f")})
@@ -178,7 +179,7 @@ def test_notebook_06_control_runs_on_the_virtual_bench(estimator, estimator_data
 
     import pandas as pd
 
-    from cflab.notebooks import run_notebook
+    from cflab.reporting.notebooks import run_notebook
 
     run_notebook(REPO / "notebooks" / "06_force_control.ipynb", tmp_path / "o6.ipynb", {
         "BACKEND": "hardware", "QUICK": True, "DATA_DIR": str(estimator_data),

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from cflab.sim.boards import ChessboardSpec, render_chessboard_views
-from cflab.sim.camera import CameraModel
+from cflab.sim.targets import ChessboardSpec, render_chessboard_views
+from cflab.camera import CameraModel
 from cflab.vision.calibration import (CalibrationError, CameraCalibration, calibrate_chessboard,
                                       undistort, undistort_points)
 
@@ -101,9 +101,9 @@ def test_save_load_roundtrip_and_errors(tmp_path, twin_calibration):
 
 def test_result_validation_names_field():
     with pytest.raises(ValueError, match="rms_error_px"):
-        CameraCalibration(np.eye(3), np.zeros(5), (640, 480), rms_error_px=-1.0)
+        CameraCalibration.from_opencv(np.eye(3), np.zeros(5), (640, 480), rms_error_px=-1.0)
     with pytest.raises(ValueError, match="camera_matrix"):
-        CameraCalibration(np.zeros((2, 2)), np.zeros(5), (640, 480), rms_error_px=0.1)
+        CameraCalibration.from_opencv(np.zeros((2, 2)), np.zeros(5), (640, 480), rms_error_px=0.1)
 
 
 def test_no_corners_anywhere():

@@ -1,10 +1,10 @@
-"""Tests of cflab.sim.camera: distortion model, projection and ray-casting onto planes."""
+"""Tests of cflab.camera: distortion model, projection and ray-casting onto planes."""
 
 import cv2
 import numpy as np
 import pytest
 
-from cflab.sim.camera import CameraModel, PlanePose, plane_coordinates
+from cflab.camera import CameraModel, PlanePose, plane_coordinates
 
 
 @pytest.fixture(scope="module")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from cflab.camera import CameraModel
 from cflab.config import (CameraConfig, CatheterConfig, ContactConfig, RigConfig, SensorConfig,
                           StageConfig, load_config, save_config)
 
@@ -19,9 +20,10 @@ def test_round_trip(tmp_path, suffix):
 @pytest.mark.parametrize("cls, kwargs, field", [
     (CatheterConfig, {"length_m": -0.01}, "catheter.length_m"),
     (CatheterConfig, {"ei_Nm2": 0.0}, "catheter.ei_Nm2"),
-    (CameraConfig, {"cx_px": 700.0}, "camera.cx_px"),
-    (CameraConfig, {"dist": (0.1, 0.2)}, "camera.dist"),
-    (CameraConfig, {"width_px": 0}, "camera.width_px"),
+    (CameraModel, {"cx_px": 700.0}, "camera.cx_px"),
+    (CameraModel, {"dist": (0.1, 0.2)}, "camera.dist"),
+    (CameraModel, {"width_px": 0}, "camera.width_px"),
+    (CameraConfig, {"distance_m": 0.0}, "camera.distance_m"),
     (StageConfig, {"max_m": -1.0}, "stage.max_m"),
     (StageConfig, {"microsteps_per_rev": 0}, "stage.microsteps_per_rev"),
     (SensorConfig, {"adc_bits": 40}, "sensor.adc_bits"),

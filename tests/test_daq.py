@@ -9,9 +9,9 @@ import pytest
 
 from cflab.config import DaqConfig
 from cflab.devices import ForceSensor, LinkLostError
-from cflab.ftsensor import gauges_to_wrench, synthetic_mini40_calibration
+from cflab.devices.ftsensor import gauges_to_wrench, synthetic_mini40_calibration
 from cflab.hardware.daq import DaqDriverError, DaqForceSensor, DaqNotInstalledError, DaqTimeoutError
-from cflab.hardware.virtual import FakeNidaqmx, FakeTask, twin_backed_volts
+from cflab.hardware.emulators.fake_nidaqmx import FakeNidaqmx, FakeTask, twin_backed_volts
 
 CAL = synthetic_mini40_calibration()
 CFG = DaqConfig(calibration_file="x.cal", samples_per_read=5)

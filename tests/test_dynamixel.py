@@ -9,7 +9,7 @@ import pytest
 
 from cflab.config import ServoConfig, ServosConfig
 from cflab.hardware.dynamixel import DynamixelBus, DynamixelServo, ServoError, ServoLimitError, open_servos
-from cflab.hardware.virtual import EmulatedDynamixel, _stuff, _unstuff, dxl_crc16
+from cflab.hardware.emulators.dynamixel_bus import EmulatedDynamixel, _stuff, _unstuff, dxl_crc16
 
 sdk = pytest.importorskip("dynamixel_sdk")
 

@@ -12,9 +12,10 @@ import pytest
 from cflab.config import StageConfig
 from cflab.devices import DeviceError, LinkLostError
 from cflab.hardware import protocol as P
-from cflab.hardware.emulated_board import EmulatedBoard
+from cflab.hardware.emulators.uno import EmulatedBoard
 from cflab.hardware.protocol import ErrorCode
-from cflab.hardware.serial_link import SerialLink, SerialLinkConfig
+from cflab.config import SerialPortConfig
+from cflab.hardware.serial_link import SerialLink
 from tests.firmware.fuzzcases import ModelState, make_case
 
 
@@ -137,7 +138,7 @@ def test_acquisition_end_to_end_and_resume(tmp_path):
 
     stage = StageConfig(step_rate_hz=5000.0, settle_s=0.001)
     with EmulatedBoard() as board:
-        link = SerialLink(SerialLinkConfig(port=board.port, timeout_s=0.5), stage)
+        link = SerialLink(SerialPortConfig(port=board.port, timeout_s=0.5), stage)
         try:
             with pytest.raises(LinkLostError):
                 run_acquisition(link, tmp_path / "ds", n_samples=8, fail_after=5)

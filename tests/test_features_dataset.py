@@ -10,7 +10,7 @@ import pytest
 
 from cflab.acquisition import AcquisitionPlan, acquire
 from cflab.dataset import load_dataset
-from cflab.features import FeatureSet, features_from_dataset
+from cflab.feature_cache import FeatureSet, features_from_dataset
 from cflab.rigs import open_rig
 from cflab.vision import CatheterNotFoundError, FeatureSettings, algorithm1_points
 

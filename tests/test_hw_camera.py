@@ -10,9 +10,9 @@ import pytest
 
 from cflab.config import CameraDeviceConfig
 from cflab.devices import Camera
-from cflab.hardware import camera as hwcam
-from cflab.hardware.camera import CameraError, ImageFolderCamera, OpenCVCamera, open_camera
-from cflab.sim.camera import CameraModel
+from cflab.hardware import capture as hwcam
+from cflab.hardware.capture import CameraError, ImageFolderCamera, OpenCVCamera, open_camera
+from cflab.camera import CameraModel
 
 
 def _frames(n, w=640, h=480):

@@ -16,7 +16,7 @@ from sklearn.svm import LinearSVR
 
 from cflab.models import (CH4_ESTIMATOR, TABLE_3_1, DenseForceRegressor, force_metrics,
                           get_config, make_pipeline, make_split)
-from cflab.models.estimators import build_network
+from cflab.models.regressors import build_network
 
 N = 150
 
@@ -199,7 +199,7 @@ def test_cli_train_and_evaluate(small_dataset, tmp_path):
 
 
 def test_table_runner_quick(small_dataset):
-    from cflab.features import features_from_dataset
+    from cflab.feature_cache import features_from_dataset
     from cflab.models.training import run_table_3_1
     from cflab.models.workflow import feature_settings_for
 

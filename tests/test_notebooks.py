@@ -8,8 +8,8 @@ import nbformat
 import papermill
 import pytest
 
-from cflab.notebooks import list_notebooks, run_notebook
-from cflab.report import write_report
+from cflab.reporting.notebooks import list_notebooks, run_notebook
+from cflab.reporting.report import write_report
 
 from .conftest import REPO
 
@@ -51,7 +51,7 @@ def test_notebook_runs_in_quick_mode(nb, notebook_workspace):
 
 
 def test_report_assembles_fragments(notebook_workspace, tmp_path):
-    from cflab.report import ReportSection
+    from cflab.reporting.report import ReportSection
 
     s = ReportSection("99_demo", "Demo", tmp_path, backend="twin", quick=False)
     s.number("Table 9.9", "MAE (N)", "0.0123", "0.012", "demo row")
@@ -69,7 +69,7 @@ def test_failing_notebook_fails(tmp_path):
 
 
 def test_report_escapes_pipes(tmp_path):
-    from cflab.report import ReportSection
+    from cflab.reporting.report import ReportSection
 
     s = ReportSection("98_pipes", "Pipes", tmp_path)
     s.number("—", "max |F| (N)", "0.1", "–")

@@ -7,14 +7,13 @@ import random
 
 import pytest
 
-from cflab.config import StageConfig
+from cflab.config import SerialPortConfig, StageConfig
 from cflab.devices import Heartbeat, InsertionMotor, LinkLostError, Stage, TravelLimitError
 from cflab.hardware import protocol as P
-from cflab.hardware.emulated_board import EmulatedBoard
+from cflab.hardware.emulators.uno import EmulatedBoard
 from cflab.hardware.protocol import ErrorCode
 from cflab.hardware.serial_link import (DeviceErrorCode, DeviceTravelLimitError,
-                                        ProtocolVersionError, SerialLink, SerialLinkConfig,
-                                        stage_limits_steps)
+                                        ProtocolVersionError, SerialLink, stage_limits_steps)
 
 FAST_STAGE = StageConfig(step_rate_hz=5000.0, settle_s=0.0)
 
@@ -29,7 +28,7 @@ def board():
 def _link(board, stage=FAST_STAGE, **kw) -> SerialLink:
     kw.setdefault("timeout_s", 0.15)
     kw.setdefault("connect_timeout_s", 1.0)
-    return SerialLink(SerialLinkConfig(port=board.port, **kw), stage)
+    return SerialLink(SerialPortConfig(port=board.port, **kw), stage)
 
 
 def test_crc8_reference_vector():
@@ -43,7 +42,7 @@ def test_config_validation_names_the_field():
                      ({"watchdog_ms": 10}, "serial.watchdog_ms"),
                      ({"keepalive": 1}, "serial.keepalive")]:
         with pytest.raises(ValueError, match=name):
-            SerialLinkConfig(**{"port": "/dev/null", **kw})
+            SerialPortConfig(**{"port": "/dev/null", **kw})
 
 
 def test_stage_limits_in_steps():
@@ -181,7 +180,7 @@ def test_version_mismatch(board):
 
 def test_no_board_is_link_lost():
     with pytest.raises(LinkLostError):
-        SerialLink(SerialLinkConfig(port="/dev/nonexistent-cflab"))
+        SerialLink(SerialPortConfig(port="/dev/nonexistent-cflab"))
 
 
 def test_silent_board_handshake_times_out(board):

@@ -9,7 +9,7 @@ from scipy.optimize import brentq
 
 from cflab.config import CatheterConfig, ContactConfig, RigConfig, SensorConfig
 from cflab.devices import Camera, ForceSensor, Stage, TravelLimitError
-from cflab.ftsensor import gauges_to_wrench, quantize_volts, synthetic_mini40_calibration
+from cflab.devices.ftsensor import gauges_to_wrench, quantize_volts, synthetic_mini40_calibration
 from cflab.rigs import open_rig
 from cflab.sim.catheter import cantilever_shape
 from cflab.sim.twin import UniplanarTwin

@@ -3,9 +3,9 @@
 The controlled contact force is the magnitude ``|F| = hypot(fx, fy)`` of the vision estimate.
 """
 
-from .loop import COLUMNS, ControlResult, SafetyConfig, TruthFrameEstimator, WallClock, run_loop
-from .pd import PDConfig, PDForceController
-from .references import Reference, levels_reference, sine_reference, step_reference
+from cflab.control.loop import COLUMNS, ControlResult, SafetyConfig, TruthFrameEstimator, WallClock, run_loop
+from cflab.control.pd import PDConfig, PDForceController
+from cflab.control.references import Reference, levels_reference, sine_reference, step_reference
 
 __all__ = ["PDConfig", "PDForceController", "SafetyConfig", "ControlResult", "run_loop",
            "WallClock", "TruthFrameEstimator", "COLUMNS", "Reference", "step_reference",

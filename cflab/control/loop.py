@@ -37,9 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..devices import DeviceError, LinkLostError, WallClock  # noqa: F401  (re-exported)
-from .pd import PDConfig, PDForceController
-from .references import Reference
+from cflab.devices import DeviceError, LinkLostError, WallClock  # noqa: F401  (re-exported)
+from cflab.control.pd import PDConfig, PDForceController
+from cflab.control.references import Reference
 
 __all__ = ["SafetyConfig", "ControlResult", "run_loop", "WallClock", "TruthFrameEstimator",
            "COLUMNS"]
@@ -150,7 +150,7 @@ class TruthFrameEstimator:
     def predict(self, frame: np.ndarray) -> np.ndarray:
         f = np.asarray(frame, float)[1:3]
         if not np.all(np.isfinite(f)):
-            from ..vision import CatheterNotFoundError
+            from cflab.vision import CatheterNotFoundError
 
             raise CatheterNotFoundError("truth frame without catheter")
         return f + self.bias_N + self._rng.normal(0.0, self.noise_std_N, 2)
@@ -278,7 +278,7 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
     -------
     ControlResult
     """
-    from ..vision import CatheterNotFoundError
+    from cflab.vision import CatheterNotFoundError
 
     pd = pd or PDConfig()
     safety = safety or SafetyConfig()
@@ -428,7 +428,7 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
 def _retract(rig, estimator, safety: SafetyConfig, t0: float, reason: str,
              have_estimate: bool, name: str) -> list[tuple]:
     """Drive the catheter out after a trip; return the log rows of the retraction."""
-    from ..vision import CatheterNotFoundError
+    from cflab.vision import CatheterNotFoundError
 
     clock, motor = rig.clock, rig.motor
     rows: list[tuple] = []

@@ -32,7 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..ftsensor import FTCalibration
+from cflab.devices.ftsensor import FTCalibration
+from cflab.exceptions import ATICalibrationError  # noqa: F401
 
 __all__ = ["ATICalibrationError", "ATICalibration", "load_ati_calibration", "write_ati_calibration",
            "AXIS_NAMES"]
@@ -53,10 +54,6 @@ _TORQUE_PER_LBFIN = {**{u: 1.0 for u in ("in-lb", "in-lbf", "lb-in", "lbf-in")},
 _DIST_PER_IN = {"in": 1.0, "m": 0.0254, "cm": 2.54, "mm": 25.4, "ft": 1 / 12}
 _ANGLE_PER_DEG = {"deg": 1.0, "degree": 1.0, "degrees": 1.0,
                   "rad": math.pi / 180, "radian": math.pi / 180, "radians": math.pi / 180}
-
-
-class ATICalibrationError(ValueError):
-    """A calibration file is unreadable, malformed or unsuitable; the message names file and element."""
 
 
 @dataclass(frozen=True)

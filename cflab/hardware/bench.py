@@ -1,21 +1,15 @@
-"""The real bench behind :class:`cflab.devices.Rig`, and the *virtual bench* that stands in for it.
+"""The real bench behind :class:`cflab.devices.Rig`.
 
 :func:`open_bench_rig` composes the drivers a rig file's ``[hardware]`` section names:
 
 * stage, insertion motor, heartbeat — :class:`cflab.hardware.serial_link.SerialLink` (UNO);
 * force sensor — :class:`cflab.hardware.daq.DaqForceSensor` with the ATI calibration file;
-* camera — :func:`cflab.hardware.camera.open_camera`;
+* camera — :func:`cflab.hardware.capture.open_camera`;
 * servos — :func:`cflab.hardware.dynamixel.open_servos` (``{"roll": ..., "knob": ...}``);
-* clock — :class:`WallClock` (:class:`cflab.devices.WallClock`).
+* clock — :class:`cflab.devices.WallClock`.
 
-:class:`VirtualBench` starts software stand-ins for every part — an
-:class:`~cflab.hardware.emulated_board.EmulatedBoard` and an
-:class:`~cflab.hardware.virtual.EmulatedDynamixel` on ptys, a video file rendered by the twin,
-an ATI-format calibration file, and ``daq.driver = "virtual"`` (the twin-backed ``nidaqmx``
-stand-in whose wrench follows the stage through a private twin) — and writes a rig file for
-them, so ``open_rig(file, backend="hardware")`` runs the whole hardware path without hardware.
-Its video frames are pre-rendered (one per ``microsteps_per_sample`` of stage travel), so they
-follow the acquisition's first loading run, not arbitrary moves; its forces follow the stage.
+The software stand-ins for every part (the virtual bench) are in
+:mod:`cflab.hardware.emulators`; this module never imports them.
 """
 
 from __future__ import annotations
@@ -29,47 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import (CameraDeviceConfig, DaqConfig, HardwareConfig, RigConfig, SerialPortConfig,
+from cflab.config import (CameraDeviceConfig, DaqConfig, HardwareConfig, RigConfig, SerialPortConfig,
                       ServosConfig, StageConfig, save_config)
-from ..devices import DeviceError, ResumePoint, Rig, WallClock
+from cflab.devices import DeviceError, ResumePoint, Rig, WallClock
 
-__all__ = ["WallClock", "BenchRig", "open_bench_rig", "VirtualBench", "virtual_bench",
-           "watchdog_check", "render_twin_video"]
+__all__ = ["open_bench_rig", "watchdog_check"]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class BenchRig(Rig):
-    """A :class:`Rig` on hardware, with the serial link and the bench's extras.
-
-    Attributes
-    ----------
-    link : SerialLink
-        The UNO link (``link.hello`` holds the firmware's handshake answer).
-    ati : ATICalibration or None
-        The parsed calibration file.
-    base_dir : Path
-        Folder relative file names were resolved against.
-    """
-
-    link: object = None
-    ati: object = None
-    base_dir: Path | None = None
-
-    def resume(self, point: ResumePoint) -> None:
-        """Move the stage back to the data set's last position (if it is elsewhere) and restore
-        the tare, so an interrupted acquisition continues where it stopped."""
-        target = point.stage_steps[-1] if point.stage_steps else 0
-        delta = target - self.stage.position_steps
-        if delta:
-            log.warning("resuming: moving the stage %+d micro-steps back to the data set's last "
-                        "position (%d)", delta, target)
-            self.stage.move_steps(delta)
-        if self.stage.position_steps != target:
-            raise DeviceError(f"cannot resume: stage at {self.stage.position_steps} micro-steps, "
-                              f"the data set's last sample at {target}")
-        self.sensor.set_tare(point.tare)
 
 
 def _resolve(base: Path, name: str) -> Path:
@@ -77,26 +37,8 @@ def _resolve(base: Path, name: str) -> Path:
     return p if p.is_absolute() else base / p
 
 
-class _TwinMirror:
-    """A private twin whose stage follows the bench stage: the virtual DAQ's wrench source."""
-
-    def __init__(self, config: RigConfig, seed: int, stage) -> None:
-        from ..sim.twin import UniplanarTwin
-
-        cfg = dataclasses.replace(config, backend="twin", hardware=None)
-        self.twin = UniplanarTwin(cfg, seed)
-        self.stage = stage
-
-    def wrench(self) -> np.ndarray:
-        delta = self.stage.position_steps - self.twin.stage.position_steps
-        while delta:
-            step = int(np.clip(delta, -15, 15))
-            self.twin.stage.move_steps(step)
-            delta -= step
-        return self.twin.sensor_wrench()
-
-
-def open_bench_rig(config: RigConfig, *, base_dir: str | Path | None = None, seed: int = 0) -> BenchRig:
+def open_bench_rig(config: RigConfig, *, base_dir: str | Path | None = None,
+                   nidaqmx_factory=None) -> Rig:
     """Open the bench a rig configuration describes.
 
     Parameters
@@ -106,12 +48,16 @@ def open_bench_rig(config: RigConfig, *, base_dir: str | Path | None = None, see
     base_dir : path, optional
         Folder against which relative file names are resolved (the rig file's folder); default
         the working directory.
-    seed : int
-        Seeds the virtual DAQ's noise (``daq.driver = "virtual"``); unused on real hardware.
+    nidaqmx_factory : callable, optional
+        ``factory(stage, calibration) -> module``: a stand-in for the ``nidaqmx`` package (the
+        virtual bench's, given by :func:`cflab.open_rig` for ``daq.driver = "virtual"``);
+        default the real package.
 
     Returns
     -------
-    BenchRig
+    Rig
+        With ``extras`` ``link`` (the :class:`SerialLink`), ``ati`` (the parsed calibration
+        file) and ``base_dir``.
 
     Raises
     ------
@@ -121,11 +67,11 @@ def open_bench_rig(config: RigConfig, *, base_dir: str | Path | None = None, see
         A part cannot be opened (subclasses name it: ``LinkLostError``, ``DaqNotInstalledError``,
         ``CameraError``, ``ServoError``...); everything opened so far is closed again.
     """
-    from .ati import load_ati_calibration
-    from .camera import open_camera
-    from .daq import DaqForceSensor
-    from .dynamixel import open_servos
-    from .serial_link import SerialLink, SerialLinkConfig
+    from cflab.hardware.ati import load_ati_calibration
+    from cflab.hardware.capture import open_camera
+    from cflab.hardware.daq import DaqForceSensor
+    from cflab.hardware.dynamixel import open_servos
+    from cflab.hardware.serial_link import SerialLink
 
     hw = config.hardware
     if hw is None:
@@ -145,10 +91,7 @@ def open_bench_rig(config: RigConfig, *, base_dir: str | Path | None = None, see
 
     try:
         s = hw.serial
-        link = SerialLink(SerialLinkConfig(port=s.port, baudrate=s.baudrate, timeout_s=s.timeout_s,
-                                           retries=s.retries, watchdog_ms=s.watchdog_ms,
-                                           connect_timeout_s=s.connect_timeout_s,
-                                           heartbeat_step_m=hw.heartbeat.step_m), config.stage)
+        link = SerialLink(s, config.stage, heartbeat=hw.heartbeat)
         closers.append(link.close)
         if s.home_on_open and link.stage.position_steps:
             log.info("%s: stage at %d micro-steps, moving back to the origin", s.port,
@@ -156,13 +99,11 @@ def open_bench_rig(config: RigConfig, *, base_dir: str | Path | None = None, see
             link.stage.move_steps(-link.stage.position_steps)
         ati = load_ati_calibration(_resolve(base, hw.daq.calibration_file))
         module = None
-        if hw.daq.driver == "virtual":
-            from .virtual import FakeNidaqmx, twin_backed_volts
-
-            mirror = _TwinMirror(config, seed, link.stage)
-            module = FakeNidaqmx(twin_backed_volts(mirror.wrench, ati.calibration, seed=seed,
-                                                   noise_V=config.sensor.gauge_noise_V),
-                                 realtime=True)
+        if nidaqmx_factory is not None:
+            module = nidaqmx_factory(link.stage, ati.calibration)
+        elif hw.daq.driver != "nidaqmx":
+            raise ValueError(f"hardware.daq.driver = {hw.daq.driver!r} needs its stand-in: open "
+                             "this rig file with cflab.open_rig, which provides it")
         sensor = DaqForceSensor(hw.daq, ati.calibration, clock, nidaqmx_module=module)
         closers.append(sensor.close)
         camera = open_camera(hw.camera, base)
@@ -185,16 +126,17 @@ def open_bench_rig(config: RigConfig, *, base_dir: str | Path | None = None, see
     except BaseException:
         close_all()
         raise
-    rig = BenchRig(backend="hardware", camera=camera, sensor=sensor, stage=link.stage, clock=clock,
-                   config=config, twin=None, motor=link.motor, heartbeat=link.heartbeat,
-                   servos=servos, link=link, ati=ati, base_dir=base)
+    rig = Rig(backend="hardware", camera=camera, sensor=sensor, stage=link.stage, clock=clock,
+              config=config, twin=None, motor=link.motor, heartbeat=link.heartbeat,
+              servos=servos, extras={"link": link, "ati": ati, "base_dir": base},
+              resume_moves_stage=True)
     rig._closers.append(close_all)
     log.info("bench open: board protocol %s, sensor %s, camera %s, servos %s",
              link.hello[:1], ati.serial, getattr(camera, "name", "?"), sorted(servos))
     return rig
 
 
-def watchdog_check(rig: BenchRig, pwm: int = 60) -> dict:
+def watchdog_check(rig: Rig, pwm: int = 60) -> dict:
     """Show the firmware's motor watchdog: run the motor, go silent, see it stop.
 
     Commands ``pwm``, checks it with ``PING``, then stops the host's keep-alive (as a hung host
@@ -211,7 +153,7 @@ def watchdog_check(rig: BenchRig, pwm: int = 60) -> dict:
     try:
         rig.motor.set_pwm(pwm)
         _, pwm_running, _ = link.ping()
-        link._stop_keepalive()  # the host "hangs": no command reaches the board any more
+        link.stop_keepalive()  # the host "hangs": no command reaches the board any more
         time.sleep(1.5 * wd_ms / 1000.0)
         _, pwm_after, flags = link.ping()
     finally:
@@ -220,124 +162,3 @@ def watchdog_check(rig: BenchRig, pwm: int = 60) -> dict:
             "watchdog_ms": wd_ms}
 
 
-def render_twin_video(path: str | Path, n_frames: int = 60, microsteps_per_frame: int = 3,
-                      seed: int = 0, config: RigConfig | None = None, fps: float = 30.0) -> Path:
-    """Write an MJPG ``.avi`` of the twin's camera while its stage advances each frame.
-
-    Parameters
-    ----------
-    path : path
-        Output ``.avi``.
-    n_frames : int
-    microsteps_per_frame : int
-        Stage micro-steps before each frame (the acquisition's ``microsteps_per_sample``).
-    seed : int
-    config : RigConfig, optional
-    fps : float
-        Frame rate stored in the file.
-    """
-    import cv2
-
-    from ..sim.twin import UniplanarTwin
-
-    cfg = dataclasses.replace(config or RigConfig(), backend="twin", hardware=None)
-    twin = UniplanarTwin(cfg, seed)
-    rng = np.random.default_rng([seed, 21])
-    size = (cfg.camera.width_px, cfg.camera.height_px)
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size, isColor=False)
-    if not writer.isOpened():
-        raise DeviceError(f"{path}: OpenCV cannot write MJPG video here")
-    try:
-        for _ in range(n_frames):
-            twin.stage.move_steps(microsteps_per_frame)
-            writer.write(twin.render(rng))
-    finally:
-        writer.release()
-    return Path(path)
-
-
-class VirtualBench:
-    """Software stand-ins for every bench part plus a rig file pointing at them.
-
-    Parameters
-    ----------
-    folder : path, optional
-        Where the rig file, video and calibration file go (default: a new temporary folder).
-    seed : int
-    n_frames : int
-        Length of the pre-rendered camera video (the camera loops over it).
-    stage : StageConfig, optional
-        Default: the thesis geometry, with a fast step rate (4000 Hz) and a 10 ms settle so
-        runs are quick.
-    servos : bool
-        Start the emulated Dynamixel bus (IDs 1 and 2).
-
-    Attributes
-    ----------
-    rig_file : Path
-        ``virtual_bench.toml``: give it to ``open_rig(..., backend="hardware")``.
-    config : RigConfig
-    board : EmulatedBoard
-    dynamixel : EmulatedDynamixel or None
-    """
-
-    def __init__(self, folder: str | Path | None = None, *, seed: int = 0, n_frames: int = 60,
-                 stage: StageConfig | None = None, servos: bool = True) -> None:
-        from .ati import write_ati_calibration
-        from .emulated_board import EmulatedBoard
-        from .virtual import EmulatedDynamixel
-        from ..ftsensor import synthetic_mini40_calibration
-
-        self._tmp = None
-        if folder is None:
-            self._tmp = tempfile.TemporaryDirectory(prefix="cflab_vbench_")
-            folder = self._tmp.name
-        self.folder = Path(folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
-        stage = stage or StageConfig(step_rate_hz=4000.0, settle_s=0.01)
-        self.board = EmulatedBoard()
-        self.dynamixel = EmulatedDynamixel(ids=(1, 2)) if servos else None
-        try:
-            cal = synthetic_mini40_calibration()
-            cal = type(cal)(cal.matrix, serial="FT-VIRTUAL")
-            write_ati_calibration(self.folder / "FT-VIRTUAL.cal", cal, basic_dz=5.0)
-            render_twin_video(self.folder / "camera.avi", n_frames, stage.microsteps_per_sample, seed)
-            hw = HardwareConfig(
-                serial=SerialPortConfig(port=self.board.port, connect_timeout_s=2.0),
-                daq=DaqConfig(calibration_file="FT-VIRTUAL.cal", driver="virtual",
-                              samples_per_read=10, rate_hz=1000.0),
-                camera=CameraDeviceConfig(path="camera.avi", loop=True),
-                servos=ServosConfig(port=self.dynamixel.port) if servos else None)
-            self.config = RigConfig(backend="hardware", stage=stage, hardware=hw)
-            self.rig_file = save_config(self.config, self.folder / "virtual_bench.toml")
-        except BaseException:
-            self.close()
-            raise
-        log.info("virtual bench in %s: board %s, servos %s", self.folder, self.board.port,
-                 self.dynamixel.port if self.dynamixel else None)
-
-    def open(self, seed: int = 0) -> BenchRig:
-        """``open_rig(self.rig_file, backend="hardware")``."""
-        from ..rigs import open_rig
-
-        return open_rig(self.rig_file, backend="hardware", seed=seed)
-
-    def close(self) -> None:
-        """Stop the emulators and remove a temporary folder."""
-        self.board.close()
-        if self.dynamixel is not None:
-            self.dynamixel.close()
-        if self._tmp is not None:
-            self._tmp.cleanup()
-            self._tmp = None
-
-    def __enter__(self) -> "VirtualBench":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-def virtual_bench(folder: str | Path | None = None, **kwargs) -> VirtualBench:
-    """Start a :class:`VirtualBench` (see there); ``.rig_file`` is the rig file to open."""
-    return VirtualBench(folder, **kwargs)

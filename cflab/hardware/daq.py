@@ -2,7 +2,7 @@
 
 Six differential analog inputs (one per strain gauge, ±10 V) are sampled at ``rate_hz``; each
 :meth:`DaqForceSensor.read` averages ``samples_per_read`` samples per channel and converts the
-bias-free volts with the transducer's calibration matrix (:func:`cflab.ftsensor.gauges_to_wrench`,
+bias-free volts with the transducer's calibration matrix (:func:`cflab.devices.ftsensor.gauges_to_wrench`,
 the same arithmetic as the twin's sensor). Timing:
 
 * ``finite`` (default): every reading acquires ``samples_per_read`` new samples (the task
@@ -24,9 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from ..config import DaqConfig
-from ..devices import DeviceError, ForceReading, LinkLostError
-from ..ftsensor import FTCalibration, gauges_to_wrench
+from cflab.config import DaqConfig
+from cflab.devices import DeviceError, ForceReading, LinkLostError
+from cflab.devices.ftsensor import FTCalibration, gauges_to_wrench
+from cflab.exceptions import DaqDriverError, DaqNotInstalledError, DaqTimeoutError  # noqa: F401
 
 __all__ = ["DaqDriverError", "DaqNotInstalledError", "DaqTimeoutError", "DaqForceSensor",
            "import_nidaqmx"]
@@ -35,18 +36,6 @@ log = logging.getLogger(__name__)
 
 #: NI-DAQmx error codes that mean "no samples in time".
 _TIMEOUT_CODES = (-200284, -200474)
-
-
-class DaqDriverError(DeviceError):
-    """The DAQ refused an operation (bad device or channel, read failure); names device and NI code."""
-
-
-class DaqNotInstalledError(DaqDriverError):
-    """The ``nidaqmx`` package or NI's NI-DAQmx runtime is not installed."""
-
-
-class DaqTimeoutError(DaqDriverError, LinkLostError):
-    """The DAQ delivered no samples within the timeout."""
 
 
 def import_nidaqmx() -> Any:

@@ -21,8 +21,9 @@ import math
 import threading
 import time
 
-from ..config import ServoConfig, ServosConfig, XL430_TICKS_PER_REV
-from ..devices import DeviceError
+from cflab.config import ServoConfig, ServosConfig, XL430_TICKS_PER_REV
+from cflab.devices import DeviceError
+from cflab.exceptions import ServoError, ServoLimitError  # noqa: F401
 
 __all__ = ["ServoError", "ServoLimitError", "DynamixelBus", "DynamixelServo", "open_servos",
            "HARDWARE_ERROR_BITS"]
@@ -43,31 +44,6 @@ RAD_PER_TICK = 2 * math.pi / XL430_TICKS_PER_REV
 #: Hardware Error Status (70) bits of the XL430.
 HARDWARE_ERROR_BITS = {0: "input voltage error", 2: "overheating", 3: "motor encoder error",
                        4: "electrical shock", 5: "overload"}
-
-
-class ServoError(DeviceError):
-    """A servo did not answer, answered corrupted, or answered with an error (alert bit or
-    result error).
-
-    Attributes
-    ----------
-    servo : str
-        Servo name (``"roll"``, ``"knob"``) or ``"id N"``.
-    dxl_id : int
-    error : int
-        The status packet's error byte (0 for communication failures).
-    hardware_error : int
-        Hardware Error Status bits when the alert bit was set (else 0).
-    """
-
-    def __init__(self, msg: str, servo: str = "", dxl_id: int = -1, error: int = 0,
-                 hardware_error: int = 0) -> None:
-        super().__init__(msg)
-        self.servo, self.dxl_id, self.error, self.hardware_error = servo, dxl_id, error, hardware_error
-
-
-class ServoLimitError(ServoError, ValueError):
-    """A goal outside the servo's configured limits; nothing was sent."""
 
 
 def _sdk():

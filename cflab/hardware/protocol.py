@@ -2,7 +2,7 @@
 
 This module is the Python twin of ``firmware/cflab_uno/cflab_uno.ino``: the host driver
 (:mod:`cflab.hardware.serial_link`) builds requests and parses replies with it, and the emulated
-board (:mod:`cflab.hardware.emulated_board`) parses requests with exactly the firmware's rules.
+board (:mod:`cflab.hardware.emulators.uno`) parses requests with exactly the firmware's rules.
 Every constant mirrors ``firmware/cflab_uno/cflab_protocol.h``.
 
 A line is ``<payload> *<HH>\\n`` where ``HH`` is the CRC-8 (poly 0x07, init 0, CRC-8/SMBUS) of the
@@ -16,6 +16,8 @@ import math
 import re
 from dataclasses import dataclass
 from enum import IntEnum
+from cflab.config.hardware import WATCHDOG_MS, WATCHDOG_RANGE_MS
+from cflab.exceptions import ReplyParseError, RequestError
 
 __all__ = [
     "PROTOCOL_VERSION",
@@ -44,13 +46,14 @@ INT_ABS_MAX = 9_999_999
 LIMIT_ABS_MAX = 1_000_000
 STEP_RATE_MIN_HZ, STEP_RATE_MAX_HZ = 1, 5000
 SETTLE_MAX_MS = 10_000
-WATCHDOG_MIN_MS, WATCHDOG_MAX_MS = 50, 10_000
+WATCHDOG_MIN_MS, WATCHDOG_MAX_MS = WATCHDOG_RANGE_MS
 PWM_MAX = 255
 HB_AMP_MAX_STEPS = 4000
 HB_RATE_MAX_MHZ = 5000
 HB_PEAK_RATE_MAX_HZ = 4000  # 2*pi*amplitude*rate, steps/s
 DEFAULT_MIN_STEPS, DEFAULT_MAX_STEPS = -1000, 8000
-DEFAULT_STEP_RATE_HZ, DEFAULT_SETTLE_MS, DEFAULT_WATCHDOG_MS = 800, 50, 300
+DEFAULT_STEP_RATE_HZ, DEFAULT_SETTLE_MS = 800, 50
+DEFAULT_WATCHDOG_MS = WATCHDOG_MS
 
 
 class ErrorCode(IntEnum):
@@ -120,15 +123,6 @@ def guess_seq(line: bytes) -> int:
         return 0
     v = int(line[:i])
     return v if v <= SEQ_MAX else 0
-
-
-class RequestError(ValueError):
-    """A request line the firmware rejects before decoding it; ``seq`` is the guess it echoes."""
-
-    def __init__(self, code: ErrorCode, seq: int, msg: str) -> None:
-        super().__init__(f"{code.name}: {msg}")
-        self.code = code
-        self.seq = seq
 
 
 @dataclass(frozen=True)
@@ -256,10 +250,6 @@ class Reply:
             return tuple(int(v) for v in self.values)
         except ValueError as exc:
             raise ReplyParseError(f"non-integer value in reply {self!r}") from exc
-
-
-class ReplyParseError(ValueError):
-    """A reply line that is corrupted or malformed."""
 
 
 _REPLY_RE = re.compile(rb"(0|[1-9][0-9]{0,4}) (OK(?: [!-~]+)*|ERR ([1-9][0-9]{0,2}) [A-Z?]+)\Z")

@@ -28,14 +28,13 @@ from dataclasses import dataclass
 
 import serial
 
-from .._validate import check as _check
-from ..config import StageConfig
-from ..devices import DeviceError, LinkLostError, TravelLimitError
-from . import protocol as P
-from .protocol import ErrorCode, Reply
+from cflab.config import HeartbeatDriveConfig, SerialPortConfig, StageConfig
+from cflab.devices import DeviceError, LinkLostError, TravelLimitError
+from cflab.hardware import protocol as P
+from cflab.hardware.protocol import ErrorCode, Reply
+from cflab.exceptions import DeviceErrorCode, DeviceTravelLimitError, ProtocolVersionError  # noqa: F401
 
 __all__ = [
-    "SerialLinkConfig",
     "SerialLink",
     "SerialStage",
     "SerialMotor",
@@ -52,88 +51,6 @@ log = logging.getLogger(__name__)
 _TRANSPORT_CODES = (ErrorCode.CRC, ErrorCode.SYNTAX, ErrorCode.OVERFLOW)
 
 
-class DeviceErrorCode(DeviceError):
-    """The firmware answered a request with a coded error.
-
-    Attributes
-    ----------
-    code : ErrorCode or int
-        The firmware's error code.
-    seq : int
-        Sequence number of the request.
-    command : str
-        The request line's command and arguments.
-    """
-
-    def __init__(self, code: int, seq: int, command: str) -> None:
-        name = code.name if isinstance(code, ErrorCode) else "?"
-        super().__init__(f"firmware refused {command!r} (seq {seq}): error {int(code)} {name}")
-        self.code = code
-        self.seq = seq
-        self.command = command
-
-
-class DeviceTravelLimitError(DeviceErrorCode, TravelLimitError):
-    """The firmware refused a move that would leave its travel limits (``LIMIT``); nothing moved."""
-
-
-class ProtocolVersionError(DeviceError):
-    """The board does not speak this driver's protocol version (or is not a cflab board)."""
-
-
-@dataclass(frozen=True)
-class SerialLinkConfig:
-    """Serial-link settings.
-
-    Parameters
-    ----------
-    port : str
-        Serial device (``/dev/ttyACM0``, a pty path, or any pyserial URL).
-    baudrate : int
-        Bits per second; the firmware uses 115200.
-    timeout_s : float
-        Time to wait for a reply per attempt, in seconds, beyond a move's expected duration.
-    retries : int
-        Re-sends (same sequence number) after a timeout or a corrupted exchange.
-    watchdog_ms : int
-        Motor watchdog time sent to the firmware, in milliseconds (50…10000).
-    connect_timeout_s : float
-        How long the handshake keeps trying ``HELLO`` (an UNO resets when its port is opened and
-        its bootloader needs ~1.5 s), in seconds.
-    keepalive : bool
-        Send ``PING`` every ``watchdog_ms / 3`` while the motor duty is non-zero.
-    heartbeat_step_m : float
-        Surface travel of one heartbeat micro-step, in metres.
-    """
-
-    port: str
-    baudrate: int = 115200
-    timeout_s: float = 0.5
-    retries: int = 3
-    watchdog_ms: int = 300
-    connect_timeout_s: float = 3.0
-    keepalive: bool = True
-    heartbeat_step_m: float = 0.008 / 1600
-
-    def __post_init__(self) -> None:
-        _check(isinstance(self.port, str) and bool(self.port), "serial.port",
-               "must be a non-empty string", self.port)
-        _check(isinstance(self.baudrate, int) and not isinstance(self.baudrate, bool)
-               and self.baudrate > 0, "serial.baudrate", "must be a positive integer", self.baudrate)
-        for name in ("timeout_s", "connect_timeout_s", "heartbeat_step_m"):
-            v = getattr(self, name)
-            _check(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                   and v > 0, f"serial.{name}", "must be a finite number > 0", v)
-        _check(isinstance(self.retries, int) and not isinstance(self.retries, bool)
-               and 0 <= self.retries <= 20, "serial.retries", "must be an integer in [0, 20]",
-               self.retries)
-        _check(isinstance(self.watchdog_ms, int) and not isinstance(self.watchdog_ms, bool)
-               and P.WATCHDOG_MIN_MS <= self.watchdog_ms <= P.WATCHDOG_MAX_MS, "serial.watchdog_ms",
-               f"must be an integer in [{P.WATCHDOG_MIN_MS}, {P.WATCHDOG_MAX_MS}]", self.watchdog_ms)
-        _check(isinstance(self.keepalive, bool), "serial.keepalive", "must be true or false",
-               self.keepalive)
-
-
 def stage_limits_steps(stage: StageConfig) -> tuple[int, int]:
     """Travel limits of ``stage`` in whole micro-steps, rounded inward: ``(min_steps, max_steps)``."""
     lo = math.ceil(stage.min_m / stage.step_m - 1e-9)
@@ -146,7 +63,10 @@ class SerialLink:
 
     Parameters
     ----------
-    config : SerialLinkConfig
+    config : SerialPortConfig
+        The serial settings (``[hardware.serial]`` of a rig file).
+    heartbeat : HeartbeatDriveConfig, optional
+        The heartbeat stepper's drive (micro-step travel); default its defaults.
     stage : StageConfig
         Stage geometry, limits, step rate and settle delay (sent to the firmware by ``CFG``).
     open : bool
@@ -161,8 +81,8 @@ class SerialLink:
         watchdog_ms)`` before the configuration was sent.
     """
 
-    def __init__(self, config: SerialLinkConfig, stage: StageConfig | None = None, *,
-                 open: bool = True) -> None:
+    def __init__(self, config: SerialPortConfig, stage: StageConfig | None = None, *,
+                 heartbeat: HeartbeatDriveConfig | None = None, open: bool = True) -> None:
         self.config = config
         self.stage_config = stage or StageConfig()
         self.limits_steps = stage_limits_steps(self.stage_config)
@@ -177,7 +97,7 @@ class SerialLink:
         self.hello: tuple[int, ...] = ()
         self.stage = SerialStage(self)
         self.motor = SerialMotor(self)
-        self.heartbeat = SerialHeartbeat(self, config.heartbeat_step_m)
+        self.heartbeat = SerialHeartbeat(self, (heartbeat or HeartbeatDriveConfig()).step_m)
         if open:
             self.open()
 
@@ -237,7 +157,7 @@ class SerialLink:
 
     def close(self) -> None:
         """Stop the motor (best effort), stop the keep-alive and close the port."""
-        self._stop_keepalive()
+        self.stop_keepalive()
         if self._ser is not None and self.motor.pwm:
             try:
                 self.motor.stop()
@@ -401,7 +321,7 @@ class SerialLink:
                                                   daemon=True)
         self._keepalive_thread.start()
 
-    def _stop_keepalive(self) -> None:
+    def stop_keepalive(self) -> None:
         self._keepalive_stop.set()
         t = self._keepalive_thread
         if t is not None and t is not threading.current_thread():
@@ -469,7 +389,7 @@ class SerialMotor:
 
     The firmware's watchdog zeroes the duty when no valid command arrived for ``watchdog_ms``;
     while the duty is non-zero the link sends keep-alive ``PING`` requests (unless
-    ``SerialLinkConfig.keepalive`` is false). A stage move longer than the watchdog time blocks
+    ``SerialPortConfig.keepalive`` is false). A stage move longer than the watchdog time blocks
     the keep-alive, so the motor stops during it.
     """
 
@@ -485,13 +405,13 @@ class SerialMotor:
         if value:
             self._link._start_keepalive()
         else:
-            self._link._stop_keepalive()
+            self._link.stop_keepalive()
 
     def stop(self) -> None:
         """Duty 0 at once."""
         self._link.request("STOP")
         self.pwm = 0
-        self._link._stop_keepalive()
+        self._link.stop_keepalive()
 
 
 class SerialHeartbeat:

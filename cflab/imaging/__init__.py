@@ -7,9 +7,9 @@
 The twin implementations are in :mod:`cflab.sim.manipulator3d`.
 """
 
-from .frames import Pose, reference_plane_pose
-from .interfaces import CameraMount, EMReading, EMTracker
-from .tracking import CameraTracker, TrackingConfig, target_camera_pose
+from cflab.imaging.frames import Pose, reference_plane_pose
+from cflab.imaging.interfaces import CameraMount, EMReading, EMTracker
+from cflab.imaging.tracking import CameraTracker, TrackingConfig, target_camera_pose
 
 __all__ = ["Pose", "reference_plane_pose", "CameraMount", "EMReading", "EMTracker",
            "CameraTracker", "TrackingConfig", "target_camera_pose"]

@@ -26,22 +26,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..sim.camera import CameraModel, PlanePose
+from cflab.camera import CameraModel, PlanePose, rot_x, rot_y
 
 __all__ = ["Pose", "rot_x", "rot_y", "rot_z", "rotation_vector", "from_rotation_vector",
            "rotation_angle_rad", "decompose_plane_rotation"]
-
-
-def rot_x(angle_rad: float) -> np.ndarray:
-    """Rotation matrix about ``x`` by ``angle_rad`` (rad)."""
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def rot_y(angle_rad: float) -> np.ndarray:
-    """Rotation matrix about ``y`` by ``angle_rad`` (rad)."""
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def rot_z(angle_rad: float) -> np.ndarray:
@@ -151,7 +139,7 @@ class Pose:
 
     def as_plane_pose(self) -> PlanePose:
         """This pose, read as ``T_CJ`` (bending plane in the camera frame), as a
-        :class:`cflab.sim.camera.PlanePose`."""
+        :class:`cflab.camera.PlanePose`."""
         return PlanePose(rotation=self.rotation, origin_m=self.position_m)
 
     @classmethod

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-from .frames import Pose
+from cflab.imaging.frames import Pose
 
 __all__ = ["EMReading", "EMTracker", "CameraMount"]
 

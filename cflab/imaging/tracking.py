@@ -21,8 +21,8 @@ import math
 from dataclasses import dataclass, field
 
 
-from .frames import Pose, from_rotation_vector, rotation_vector
-from .interfaces import CameraMount, EMReading, EMTracker
+from cflab.imaging.frames import Pose, from_rotation_vector, rotation_vector
+from cflab.imaging.interfaces import CameraMount, EMReading, EMTracker
 
 __all__ = ["TrackingConfig", "target_camera_pose", "CameraTracker"]
 

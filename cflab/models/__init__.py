@@ -4,10 +4,10 @@ TensorFlow/Keras are imported lazily (only when a network is built or trained), 
 start-up noise silenced first (see :mod:`cflab.models._keras`).
 """
 
-from .configs import CH4_ESTIMATOR, TABLE_3_1, ModelConfig, get_config
-from .estimators import DenseForceRegressor, make_model, make_pipeline
-from .metrics import force_metrics
-from .splits import Split, make_split
+from cflab.models.configs import CH4_ESTIMATOR, TABLE_3_1, ModelConfig, get_config
+from cflab.models.regressors import DenseForceRegressor, make_model, make_pipeline
+from cflab.models.metrics import force_metrics
+from cflab.models.splits import Split, make_split
 
 __all__ = [
     "ModelConfig", "TABLE_3_1", "CH4_ESTIMATOR", "get_config",

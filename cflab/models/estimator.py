@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
-from .._io import atomic_write_text
-from .numpy_net import NumpyNet
+from cflab import __version__
+from cflab._io import atomic_write_text
+from cflab.models.numpy_net import NumpyNet
 
 __all__ = ["ForceEstimator"]
 
@@ -133,7 +133,7 @@ class ForceEstimator:
             path = self.meta.get("_path")
             if not path or not (Path(path) / "model.keras").exists():
                 raise ValueError("no Keras model available for this estimator")
-            from ._keras import keras
+            from cflab.models._keras import keras
 
             self.keras_model = keras().models.load_model(Path(path) / "model.keras")
         Xs = (np.atleast_2d(X) - self.mean) / self.scale
@@ -162,7 +162,7 @@ class ForceEstimator:
     @classmethod
     def load(cls, path: str | Path) -> "ForceEstimator":
         """Load a folder written by :meth:`save`; errors name the missing or bad file."""
-        from ..vision.features import FeatureSettings
+        from cflab.vision.features import FeatureSettings
 
         path = Path(path)
         if not path.is_dir():
@@ -178,12 +178,12 @@ class ForceEstimator:
             raise ValueError(f"{path}: corrupt estimator file ({exc})") from None
         calibration = None
         if (path / "calibration.json").exists():
-            from ..vision.calibration import CameraCalibration
+            from cflab.vision.calibration import CameraCalibration
 
             calibration = CameraCalibration.load(path / "calibration.json")
         meta["_path"] = str(path)
         ood = None
-        from .ood import OODGuard
+        from cflab.models.ood import OODGuard
 
         if OODGuard.exists(path):
             ood = OODGuard.load(path)

@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from cflab.exceptions import OutOfDistributionError  # noqa: F401
 
 __all__ = ["OODConfig", "OODGuard", "OutOfDistributionError", "fit_guard_for_estimator"]
 
@@ -40,10 +41,6 @@ log = logging.getLogger(__name__)
 
 JSON_NAME = "ood.json"
 NPZ_NAME = "ood.npz"
-
-
-class OutOfDistributionError(RuntimeError):
-    """A frame is unlike the estimator's training data (its estimate must not be used)."""
 
 
 @dataclass(frozen=True)
@@ -243,8 +240,8 @@ def fit_guard_for_estimator(estimator, dataset, *, cache_dir=None, config: OODCo
     attached as ``estimator.ood`` and returned (save it with ``estimator.save`` or
     ``guard.save(folder)``).
     """
-    from ..features import features_from_dataset
-    from .splits import Split, make_split
+    from cflab.feature_cache import features_from_dataset
+    from cflab.models.splits import Split, make_split
 
     fs = features_from_dataset(dataset, estimator.settings, cache_dir=cache_dir,
                                progress=progress, on_missing="skip",

@@ -22,10 +22,10 @@ import numpy as np
 
 from sklearn.exceptions import ConvergenceWarning
 
-from .configs import TABLE_3_1, ModelConfig
-from .estimators import make_pipeline
-from .metrics import force_metrics
-from .splits import Split
+from cflab.models.configs import TABLE_3_1, ModelConfig
+from cflab.models.regressors import make_pipeline
+from cflab.models.metrics import force_metrics
+from cflab.models.splits import Split
 
 __all__ = ["TrainedModel", "train_config", "Table31Result", "run_table_3_1", "table_3_1_findings"]
 

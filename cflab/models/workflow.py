@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .configs import CH4_ESTIMATOR, ModelConfig
-from .estimator import ForceEstimator
-from .metrics import force_metrics
-from .splits import Split, make_split
-from .training import TrainedModel, train_config
+from cflab.models.configs import CH4_ESTIMATOR, ModelConfig
+from cflab.models.estimator import ForceEstimator
+from cflab.models.metrics import force_metrics
+from cflab.models.splits import Split, make_split
+from cflab.models.training import TrainedModel, train_config
 
 __all__ = ["feature_settings_for", "EstimatorTraining", "train_estimator", "evaluate_estimator",
            "noise_floor"]
@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 def feature_settings_for(config: ModelConfig, **overrides):
     """Feature settings of a thesis configuration: Algorithm 1 (vectorised) at its skip,
     threshold 100, the count of the data set's full-length frame, tip repeated."""
-    from ..vision.features import FeatureSettings
+    from cflab.vision.features import FeatureSettings
 
     kw = {"extractor": "algorithm1_fast", "skip_px": config.skip_px, "threshold": 100,
           "n_points": None, "fill": "repeat"}
@@ -79,7 +79,7 @@ def train_estimator(dataset, config: ModelConfig = CH4_ESTIMATOR, *, seed: int =
     settings : FeatureSettings, optional
         Override :func:`feature_settings_for` (e.g. the robust extractor).
     """
-    from ..features import features_from_dataset
+    from cflab.feature_cache import features_from_dataset
 
     settings = settings or feature_settings_for(config, undistort=calibration is not None)
     fs = features_from_dataset(dataset, settings, cache_dir=cache_dir, progress=progress,
@@ -105,7 +105,7 @@ def evaluate_estimator(estimator: ForceEstimator, dataset, *, progress: bool = T
     :func:`force_metrics` dict (MAE/MSE/R² per axis and mean, ``n_samples``), plus
     ``metrics_true`` against the twin's truth when the folder has it.
     """
-    from ..features import features_from_dataset
+    from cflab.feature_cache import features_from_dataset
 
     fs = features_from_dataset(dataset, estimator.settings, cache_dir=None, progress=progress,
                                on_missing="skip", calibration=estimator.calibration)

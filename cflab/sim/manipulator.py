@@ -34,6 +34,7 @@ true force is known at every frame time (:attr:`ManipulatorTwin.truth_t_s`,
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import deque
@@ -42,118 +43,23 @@ from typing import Any
 
 import numpy as np
 
-from ..config import RigConfig
-from ..devices import DeviceError, LinkLostError
-from .catheter import ContactFace, RodContactSolver
+from cflab._validation import NONNEG
+from cflab.config import RigConfig
+from cflab.config.twins import WAVEFORMS, ManipulatorConfig
+from cflab.devices import DeviceError, LinkLostError, Rig, SimClock
+from cflab.sim.catheter import ContactFace, RodContactSolver
 
-__all__ = ["ManipulatorConfig", "ManipulatorTwin", "ManipulatorRig", "TwinInsertionMotor",
-           "TwinHeartbeat", "ManipulatorClock", "ManipulatorCamera", "open_manipulator_twin",
+__all__ = ["ManipulatorConfig", "ManipulatorTwin", "TwinInsertionMotor",
+           "TwinHeartbeat", "ManipulatorCamera", "open_manipulator_twin",
            "heartbeat_waveform", "WAVEFORMS"]
 
 log = logging.getLogger(__name__)
 
-WAVEFORMS = ("sine", "cardiac")
 
 STREAM_CAMERA = 12
 
 
-def _pos(name: str, v: Any) -> None:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-        raise ValueError(f"manipulator.{name} must be a finite number > 0, got {v!r}")
 
-
-def _nonneg(name: str, v: Any) -> None:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-        raise ValueError(f"manipulator.{name} must be a finite number >= 0, got {v!r}")
-
-
-@dataclass(frozen=True)
-class ManipulatorConfig:
-    """The manipulator twin's parameters (SI units).
-
-    Parameters
-    ----------
-    no_load_rpm : float
-        Gear-motor output speed at full duty (5840-31ZY: 130 RPM).
-    lead_m : float
-        Lead-screw travel per revolution. The thesis gives only the motor (130 RPM); the
-        default 60 mm (130 mm/s) is chosen so that the plant can produce the thesis's measured
-        0.2 s step rise to 0.2 N (Fig 4.7): :func:`cflab.control.experiments.plant_limits`
-        reports the resulting force rates and the fastest possible rise.
-    motor_time_constant_s : float
-        First-order speed time constant (20 ms, a small geared DC motor under light load).
-    dead_band_pwm : int
-        Duty below which the motor does not turn (static friction of the gear train).
-    travel_min_m, travel_max_m : float
-        Insertion end stops.
-    initial_gap_m : float
-        Distance along ``x`` from the unloaded tip to the surface at insertion 0.
-    surface_stiffness_N_per_m : float or None
-        Series compliance of the surface along its normal; None: rigid.
-    camera_fps : float
-        Frame rate (30 frames/s, like fluoroscopy and the C920).
-    frame_latency_frames : int
-        Frames of camera latency (the delivered frame was exposed this many frames earlier).
-    command_latency_s : float
-        Serial-link delay between sending a PWM command and the H-bridge applying it.
-    physics_dt_s : float
-        Fixed integration step of motor and surface.
-    watchdog_s : float
-        Firmware watchdog: the motor stops if no command arrives for this long.
-    render : bool
-        Render camera frames (False: the camera delivers "truth frames" ``[k, fx_N, fy_N]`` for
-        fast surrogate runs, see :class:`ManipulatorCamera`).
-    """
-
-    no_load_rpm: float = 130.0
-    lead_m: float = 0.06
-    motor_time_constant_s: float = 0.02
-    dead_band_pwm: int = 20
-    travel_min_m: float = -0.010
-    travel_max_m: float = 0.060
-    initial_gap_m: float = 0.0005
-    surface_stiffness_N_per_m: float | None = None
-    camera_fps: float = 30.0
-    frame_latency_frames: int = 1
-    command_latency_s: float = 0.005
-    physics_dt_s: float = 0.001
-    watchdog_s: float = 0.5
-    render: bool = True
-
-    def __post_init__(self) -> None:
-        for n in ("no_load_rpm", "lead_m", "motor_time_constant_s", "camera_fps", "physics_dt_s",
-                  "watchdog_s"):
-            _pos(n, getattr(self, n))
-        for n in ("initial_gap_m", "command_latency_s"):
-            _nonneg(n, getattr(self, n))
-        if isinstance(self.dead_band_pwm, bool) or not isinstance(self.dead_band_pwm, int) \
-                or not 0 <= self.dead_band_pwm < 255:
-            raise ValueError(f"manipulator.dead_band_pwm must be an integer in [0, 255), "
-                             f"got {self.dead_band_pwm!r}")
-        if isinstance(self.frame_latency_frames, bool) or not isinstance(
-                self.frame_latency_frames, int) or self.frame_latency_frames < 0:
-            raise ValueError(f"manipulator.frame_latency_frames must be an integer >= 0, "
-                             f"got {self.frame_latency_frames!r}")
-        if not self.travel_max_m > self.travel_min_m:
-            raise ValueError(f"manipulator.travel_max_m must exceed travel_min_m, got "
-                             f"{self.travel_max_m!r} <= {self.travel_min_m!r}")
-        if self.surface_stiffness_N_per_m is not None:
-            _pos("surface_stiffness_N_per_m", self.surface_stiffness_N_per_m)
-        if self.physics_dt_s > 0.5 / self.camera_fps:
-            raise ValueError(f"manipulator.physics_dt_s={self.physics_dt_s} must be at most half "
-                             f"a frame period ({0.5 / self.camera_fps:.4f} s)")
-        if not isinstance(self.render, bool):
-            raise ValueError(f"manipulator.render must be True or False, got {self.render!r}")
-
-    @property
-    def max_speed_m_per_s(self) -> float:
-        """No-load insertion speed at full duty, m/s (130 RPM × 60 mm = 130 mm/s)."""
-        return self.no_load_rpm / 60.0 * self.lead_m
-
-    @property
-    def frame_period_s(self) -> float:
-        """Camera frame period, s."""
-        return 1.0 / self.camera_fps
 
 
 def heartbeat_waveform(kind: str, phase: np.ndarray | float) -> np.ndarray | float:
@@ -209,8 +115,8 @@ class ManipulatorTwin:
                                        stiffening_m=cat.stiffening_m)
         self.renderer = None
         if self.config.render:
-            from .render import RigRenderer
-            from .twin import scene_config
+            from cflab.sim.render import RigRenderer
+            from cflab.sim.twin import scene_config
 
             self.renderer = RigRenderer(scene_config(self.rig_config), seed=self.seed)
         self.t_s = 0.0
@@ -249,7 +155,9 @@ class ManipulatorTwin:
     #: branch, so longer moves are followed in increments of at most this size.
     max_solve_step_m = 5e-4
 
-    def _solve_rod(self, p_m: float):
+    def solve_rod(self, p_m: float):
+        """Solve the rod and contact for surface-frame insertion ``p_m`` (m), in steps of at most
+        ``max_solve_step_m`` from the last solution; returns the contact result."""
         n_sub = int(math.ceil(abs(p_m - self.stage_m) / self.max_solve_step_m - 1e-9))
         start = self.stage_m
         for i in range(1, n_sub):
@@ -288,7 +196,7 @@ class ManipulatorTwin:
                 + con.face_centre_offset_m * self.face.unit_tangent)
 
     def _solve_frame(self, k: int) -> None:
-        res = self._solve_rod(self.insertion_m + self.surface_m)
+        res = self.solve_rod(self.insertion_m + self.surface_m)
         self._frame_k = k
         self.truth_t_s.append(self.t_s)
         self.truth_force_N.append(self.force_N.copy())
@@ -371,6 +279,32 @@ class ManipulatorTwin:
         """|F| at every frame time so far, N."""
         return np.hypot(*np.asarray(self.truth_force_N).T) if self.truth_force_N else np.zeros(0)
 
+    def plant_limits(self, forces_N=(0.05, 0.1, 0.2, 0.3)) -> dict:
+        """What the motor allows: max |F| rate (N/s) at several forces, the fastest possible 0→0.2 N
+        rise (10–90 %, full duty from rest, s) and each sinusoid's required peak rate (N/s)."""
+        cfg = dataclasses.replace(self.config, render=False)
+        tw = ManipulatorTwin(cfg, self.rig_config, self.seed)
+        rates = {f"{f:g}": tw.max_force_rate_N_per_s(f) for f in forces_N}
+        # full-duty run from rest: time from 10 % to 90 % of 0.2 N (open loop)
+        tw2 = ManipulatorTwin(cfg, self.rig_config, self.seed)
+        t10 = t90 = None
+        while tw2.t_s < 10.0 and t90 is None:
+            tw2.command(255)
+            tw2.advance(1 / 30)
+            f = tw2.force_magnitude_N
+            if t10 is None and f >= 0.02:
+                t10 = tw2.t_s
+            if f >= 0.18:
+                t90 = tw2.t_s
+        return {"max_speed_mm_per_s": cfg.max_speed_m_per_s * 1e3,
+                "max_force_rate_N_per_s": rates,
+                "min_rise_time_0p2N_s": (t90 - t10) if (t10 is not None and t90 is not None)
+                else float("nan"),
+                "sine_peak_rate_required_N_per_s": {"0.5 Hz": 0.1 * 2 * math.pi * 0.5,
+                                                    "1 Hz": 0.1 * 2 * math.pi * 1.0},
+                "lead_m": cfg.lead_m, "frame_latency_s": cfg.frame_latency_frames / cfg.camera_fps,
+                "command_latency_s": cfg.command_latency_s}
+
     def max_force_rate_N_per_s(self, force_N: float, *, dx_m: float = 5e-4) -> float:
         """Largest |F| rate the motor allows at ``force_N`` on the still, rigid-or-compliant
         surface: ``v_max · d|F|/dx_ins``, N/s (evaluated by a fresh quasi-static sweep)."""
@@ -381,7 +315,7 @@ class ManipulatorTwin:
         while x < self.config.travel_max_m:
             x += dx_m
             tw.insertion_m = x
-            tw._solve_rod(x)
+            tw.solve_rod(x)
             f = tw.force_magnitude_N
             if f >= force_N and f > prev_f:
                 return self.config.max_speed_m_per_s * (f - prev_f) / (x - prev_x)
@@ -438,8 +372,8 @@ class TwinHeartbeat:
 
     def start(self, amplitude_m: float, rate_hz: float) -> None:
         """Oscillate with amplitude ``amplitude_m`` (zero-to-peak, m) at ``rate_hz`` (Hz)."""
-        _nonneg("heartbeat amplitude_m", amplitude_m)
-        _nonneg("heartbeat rate_hz", rate_hz)
+        NONNEG("heartbeat amplitude_m", amplitude_m)
+        NONNEG("heartbeat rate_hz", rate_hz)
         self.twin.hb_amplitude_m = float(amplitude_m)
         self.twin.hb_rate_hz = float(rate_hz)
         self.twin.hb_waveform = self.waveform
@@ -448,21 +382,6 @@ class TwinHeartbeat:
     def stop(self) -> None:
         """Hold the surface at rest."""
         self.twin.hb_amplitude_m = 0.0
-
-
-class ManipulatorClock:
-    """Simulated clock: :meth:`sleep` integrates the twin's physics."""
-
-    def __init__(self, twin: ManipulatorTwin) -> None:
-        self.twin = twin
-
-    def now_s(self) -> float:
-        return self.twin.t_s
-
-    def sleep(self, dt_s: float) -> None:
-        if dt_s < 0:
-            raise ValueError(f"sleep duration must be >= 0, got {dt_s}")
-        self.twin.advance(dt_s)
 
 
 class ManipulatorCamera:
@@ -480,8 +399,7 @@ class ManipulatorCamera:
         self.hide_catheter_after_s: float | None = None
         self._frozen: np.ndarray | None = None
         self._cache: tuple[int, np.ndarray] | None = None
-        rc = twin.rig_config.camera
-        self._size = (rc.width_px, rc.height_px)
+        self._size = twin.rig_config.camera.intrinsics.image_size
 
     @property
     def frame_size(self) -> tuple[int, int]:
@@ -509,49 +427,19 @@ class ManipulatorCamera:
         return img
 
 
-@dataclass
-class ManipulatorRig:
-    """The chapter-4 bench as the control loop sees it.
-
-    Attributes
-    ----------
-    backend : str
-        ``"twin"`` or ``"hardware"``.
-    camera, motor, heartbeat, clock
-        Devices implementing :mod:`cflab.devices` protocols.
-    twin : ManipulatorTwin or None
-        Ground truth (twin only).
-    """
-
-    backend: str
-    camera: Any
-    motor: Any
-    heartbeat: Any
-    clock: Any
-    twin: ManipulatorTwin | None = None
-    config: Any = None
-    _closers: list = field(default_factory=list, repr=False)
-
-    def ground_truth(self) -> dict:
-        """True quantities now (twin); ``{}`` on hardware."""
-        return self.twin.ground_truth() if self.twin is not None else {}
-
-    def close(self) -> None:
-        while self._closers:
-            self._closers.pop()()
-
-    def __enter__(self) -> "ManipulatorRig":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
 def open_manipulator_twin(config: ManipulatorConfig | None = None,
                           rig_config: RigConfig | None = None, *, seed: int = 0,
-                          waveform: str = "sine") -> ManipulatorRig:
-    """Open the manipulator twin as a :class:`ManipulatorRig`."""
+                          waveform: str = "sine") -> Rig:
+    """Open the manipulator twin as a :class:`cflab.devices.Rig` (camera, motor, heartbeat and
+    a simulated clock that integrates the physics; no stage or force sensor)."""
     twin = ManipulatorTwin(config, rig_config, seed)
-    return ManipulatorRig("twin", ManipulatorCamera(twin), TwinInsertionMotor(twin),
-                          TwinHeartbeat(twin, waveform), ManipulatorClock(twin), twin, twin.config)
+    return manipulator_rig(twin, waveform)
+
+
+def manipulator_rig(twin: ManipulatorTwin, waveform: str = "sine") -> Rig:
+    """The :class:`cflab.devices.Rig` of a manipulator twin (``rig.twin`` is the twin)."""
+    return Rig(backend="twin", camera=ManipulatorCamera(twin), sensor=None, stage=None,
+               clock=SimClock(advance=twin.advance, now=lambda: twin.t_s), config=twin.config,
+               twin=twin, motor=TwinInsertionMotor(twin),
+               heartbeat=TwinHeartbeat(twin, waveform))
 

@@ -46,14 +46,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import RigConfig
-from ..imaging.frames import (Pose, decompose_plane_rotation, from_rotation_vector,
+from cflab.config import RigConfig
+from cflab.config.twins import AdaptiveImagingConfig
+from cflab.imaging.frames import (Pose, decompose_plane_rotation, from_rotation_vector,
                               reference_plane_pose, rot_x, rotation_vector)
-from ..imaging.interfaces import EMReading
-from ..imaging.tracking import CameraTracker, TrackingConfig
-from .catheter import RodContactSolver, _Rod
-from .manipulator import (ManipulatorCamera, ManipulatorClock, ManipulatorConfig,
-                          ManipulatorRig, ManipulatorTwin, TwinHeartbeat, TwinInsertionMotor)
+from cflab.imaging.interfaces import EMReading
+from cflab.imaging.tracking import CameraTracker, TrackingConfig
+from cflab.sim.catheter import RodContactSolver, _Rod
+from cflab.devices import Rig
+from cflab.sim.manipulator import ManipulatorConfig, ManipulatorTwin, manipulator_rig
 
 __all__ = ["AdaptiveImagingConfig", "PrebentContactSolver", "PosedRenderer",
            "TwinCameraMount", "TwinEMTracker", "Manipulator3DTwin", "open_manipulator3d_twin",
@@ -62,61 +63,6 @@ __all__ = ["AdaptiveImagingConfig", "PrebentContactSolver", "PosedRenderer",
 log = logging.getLogger(__name__)
 
 STREAM_EM = 31
-
-
-def _num(name, v, *, positive=False, nonneg=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"AdaptiveImagingConfig.{name} must be a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise ValueError(f"AdaptiveImagingConfig.{name} must be > 0, got {v!r}")
-    if nonneg and v < 0:
-        raise ValueError(f"AdaptiveImagingConfig.{name} must be >= 0, got {v!r}")
-
-
-@dataclass(frozen=True)
-class AdaptiveImagingConfig:
-    """Roll/knob servos, EM sensor and camera arm of the 3D twin (SI units).
-
-    Parameters
-    ----------
-    roll_speed_rad_per_s, knob_speed_rad_per_s : float
-        Servo profile speeds (Dynamixel XL430-W250: up to ≈ 6 rad/s no-load; the handle is rolled slowly, 0.25 rad/s assumed; knob 1 rad/s).
-    knob_tip_angle_per_rad : float
-        Pre-bend tip angle of the unloaded distal shaft per knob-servo radian (assumed 1).
-    em_position_noise_m, em_rotation_noise_rad : float
-        Per-sample Gaussian jitter of the EM pose (assumed 0.02 mm, 0.02°; Polhemus Liberty
-        quotes 0.0038 mm / 0.0012° resolution and 0.76 mm / 0.15° RMS static *accuracy* — the
-        latter a field distortion a lab must register away: an uncorrected 0.76 mm offset
-        would shift the image by ≈ 3 px).
-    mount_time_constant_s : float
-        First-order lag of the arm's Cartesian motion.
-    mount_max_speed_m_per_s, mount_max_angular_speed_rad_per_s : float
-        Rate limits (KINOVA Gen2: ≈ 0.2 m/s linear; 0.15 m/s and 1.0 rad/s assumed).
-    mount_latency_s : float
-        Command latency of the arm.
-    tracking_period_s : float
-        Period of the tracking loop (EM read → arm command).
-    """
-
-    roll_speed_rad_per_s: float = 0.25
-    knob_speed_rad_per_s: float = 1.0
-    knob_tip_angle_per_rad: float = 1.0
-    em_position_noise_m: float = 2.0e-5
-    em_rotation_noise_rad: float = math.radians(0.02)
-    mount_time_constant_s: float = 0.05
-    mount_max_speed_m_per_s: float = 0.15
-    mount_max_angular_speed_rad_per_s: float = 1.0
-    mount_latency_s: float = 0.02
-    tracking_period_s: float = 0.01
-
-    def __post_init__(self) -> None:
-        for n in ("roll_speed_rad_per_s", "knob_speed_rad_per_s", "mount_time_constant_s",
-                  "mount_max_speed_m_per_s", "mount_max_angular_speed_rad_per_s",
-                  "tracking_period_s"):
-            _num(n, getattr(self, n), positive=True)
-        for n in ("em_position_noise_m", "em_rotation_noise_rad", "mount_latency_s"):
-            _num(n, getattr(self, n), nonneg=True)
-        _num("knob_tip_angle_per_rad", self.knob_tip_angle_per_rad)
 
 
 def prebent_kappa_per_m(knob_rad: float, length_m: float, config: AdaptiveImagingConfig) -> float:
@@ -227,7 +173,7 @@ class PosedRenderer:
 
     def renderer_for(self, plane_in_camera: Pose):
         """``(RigRenderer, in-plane rotation c_rad)`` for a plane pose."""
-        from .render import RigRenderer
+        from cflab.sim.render import RigRenderer
 
         d, base, tilt, c = self._params(plane_in_camera)
         if abs(tilt[0]) >= 80 or abs(tilt[1]) >= 80:
@@ -370,7 +316,7 @@ class Manipulator3DTwin(ManipulatorTwin):
         self._frame_pose: OrderedDict = OrderedDict()
         self._roll_schedule: list[tuple[float, float]] = []
         super().__init__(config, rig_config, seed)
-        from .twin import scene_config
+        from cflab.sim.twin import scene_config
 
         scene = scene_config(self.rig_config)
         self.posed = PosedRenderer(scene, self.seed, reference=self.renderer)
@@ -471,7 +417,7 @@ class Manipulator3DTwin(ManipulatorTwin):
 
     def render_frame(self, frame: tuple) -> np.ndarray:
         """Render a stored frame from the camera pose at its exposure (noise keyed by k)."""
-        from .manipulator import STREAM_CAMERA
+        from cflab.sim.manipulator import STREAM_CAMERA
 
         k, _t, centreline, face_point, force = frame
         if self.renderer is None:
@@ -486,7 +432,7 @@ class Manipulator3DTwin(ManipulatorTwin):
         Call with increasing insertions (the contact is history dependent, as on the bench).
         """
         self.insertion_m = float(insertion_m)
-        self._solve_rod(self.insertion_m + self.surface_m)
+        self.solve_rod(self.insertion_m + self.surface_m)
         self._frame_k += 1
         self._solve_frame_from_current(self._frame_k)
         return self.force_N.copy()
@@ -501,8 +447,8 @@ class Manipulator3DTwin(ManipulatorTwin):
     def _current_centreline(self) -> np.ndarray:
         return self._last_centreline
 
-    def _solve_rod(self, p_m: float):
-        res = super()._solve_rod(p_m)
+    def solve_rod(self, p_m: float):
+        res = super().solve_rod(p_m)
         self._last_centreline = res.centreline_m
         return res
 
@@ -522,11 +468,10 @@ def open_manipulator3d_twin(config: ManipulatorConfig | None = None,
                             rig_config: RigConfig | None = None, *, seed: int = 0,
                             tracking: bool = True, imaging: AdaptiveImagingConfig | None = None,
                             roll_rad: float = 0.0, knob_rad: float = 0.0,
-                            waveform: str = "sine") -> ManipulatorRig:
-    """Open the 3D twin as a :class:`ManipulatorRig` (``rig.twin`` is the
+                            waveform: str = "sine") -> Rig:
+    """Open the 3D twin as a :class:`cflab.devices.Rig` (``rig.twin`` is the
     :class:`Manipulator3DTwin`; ``rig.twin.mount``/``rig.twin.em`` are the arm and the EM
     tracker)."""
     twin = Manipulator3DTwin(config, rig_config, seed, imaging=imaging, tracking=tracking,
                              roll_rad=roll_rad, knob_rad=knob_rad)
-    return ManipulatorRig("twin", ManipulatorCamera(twin), TwinInsertionMotor(twin),
-                          TwinHeartbeat(twin, waveform), ManipulatorClock(twin), twin, twin.config)
+    return manipulator_rig(twin, waveform)

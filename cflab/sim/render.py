@@ -14,7 +14,7 @@ Scene (bending-plane coordinates ``(X, Y)`` in metres, ``Y`` up in the image):
   with unit normal ``n`` (±20 mm along the face, 25 mm deep).
 
 Method (exact anti-aliasing through the distortion model): every camera pixel centre is
-ray-cast once into the bending plane (:func:`cflab.sim.camera.plane_coordinates`), which also
+ray-cast once into the bending plane (:func:`cflab.camera.plane_coordinates`), which also
 gives each pixel's footprint on the plane (metres per pixel). Each shape is described by its
 signed distance ``d`` in the plane, and its coverage of a pixel is the box-filter ramp
 ``clip(0.5 − d / footprint, 0, 1)`` — unbiased in width and position to a small fraction of a
@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from cflab.sim.camera import CameraModel, PlanePose, plane_coordinates
+from cflab.camera import CameraModel, PlanePose, plane_coordinates
 
 __all__ = ["SceneConfig", "RenderExtras", "RigRenderer", "DEFAULT_DISTANCE_M"]
 

@@ -14,14 +14,14 @@ import logging
 
 import numpy as np
 
-from ..config import RigConfig
-from ..devices import ResumePoint, Rig
-from .camera import CameraModel
-from .catheter import ContactFace, ContactState, RodContactSolver
-from .devices import SimClock, TwinCamera, TwinForceSensor, TwinStage
-from .render import RigRenderer, SceneConfig
+from cflab.config import RigConfig
+from cflab.devices import ResumePoint, Rig
+from cflab.camera import CameraModel
+from cflab.sim.catheter import ContactFace, ContactState, RodContactSolver
+from cflab.sim.twin_devices import SimClock, TwinCamera, TwinForceSensor, TwinStage
+from cflab.sim.render import RigRenderer, SceneConfig
 
-__all__ = ["UniplanarTwin", "open_twin_rig", "camera_model", "scene_config"]
+__all__ = ["UniplanarTwin", "open_twin_rig", "scene_config"]
 
 log = logging.getLogger(__name__)
 
@@ -30,16 +30,9 @@ log = logging.getLogger(__name__)
 _SENSOR_ROT = np.diag([-1.0, -1.0, 1.0])
 
 
-def camera_model(cfg: RigConfig) -> CameraModel:
-    """The twin's :class:`CameraModel` from a rig configuration."""
-    c = cfg.camera
-    return CameraModel(fx_px=c.fx_px, fy_px=c.fy_px, cx_px=c.cx_px, cy_px=c.cy_px,
-                       dist=tuple(c.dist), width_px=c.width_px, height_px=c.height_px)
-
-
 def scene_config(cfg: RigConfig) -> SceneConfig:
     """The renderer's :class:`SceneConfig` from a rig configuration."""
-    return SceneConfig(camera=camera_model(cfg), distance_m=cfg.camera.distance_m,
+    return SceneConfig(camera=cfg.camera.intrinsics, distance_m=cfg.camera.distance_m,
                        base_px=tuple(cfg.camera.base_px), noise_std=cfg.camera.noise_std,
                        shaft_diameter_m=cfg.catheter.diameter_m)
 
@@ -71,7 +64,7 @@ class UniplanarTwin:
         self.clock = SimClock()
         self.stage = TwinStage(config.stage, self.clock, on_move=self._on_move)
         self.sensor = TwinForceSensor(config.sensor, self.clock, self.sensor_wrench, self.seed)
-        w, h = config.camera.width_px, config.camera.height_px
+        w, h = config.camera.intrinsics.image_size
         self.camera = TwinCamera(self.render, (w, h), self.seed, self.clock)
         self.state: ContactState = self.solver.initial_state()
         self.result = self.solver.step(0.0, self.state)

@@ -57,17 +57,16 @@ from typing import NamedTuple
 
 import cv2
 import numpy as np
+from cflab._validation import as_grey, check_image
+from cflab.exceptions import CatheterNotFoundError
 
 __all__ = ["CatheterNotFoundError", "algorithm1_points", "algorithm1_points_fast", "SearchPath",
            "as_grey"]
 
+
 log = logging.getLogger(__name__)
 
 _ON_MISS = ("stop", "rescan")
-
-
-class CatheterNotFoundError(ValueError):
-    """No catheter found in a frame (e.g. Algorithm 1's first search column has no catheter pixel)."""
 
 
 class SearchPath(NamedTuple):
@@ -78,30 +77,6 @@ class SearchPath(NamedTuple):
     y0_px: int
     y1_px: int
     found: bool
-
-
-def _check_image(image) -> np.ndarray:
-    """Validate an 8-bit grey ``(H, W)`` / ``(H, W, 1)`` or BGR ``(H, W, 3)`` frame."""
-    if not isinstance(image, np.ndarray):
-        raise ValueError(f"image must be a numpy array (8-bit grey (H, W) or BGR (H, W, 3)), "
-                         f"got {type(image).__name__}")
-    if image.dtype != np.uint8:
-        raise ValueError(f"image must have dtype uint8 (8-bit grey or BGR), got {image.dtype}")
-    if image.ndim == 3 and image.shape[2] == 1:
-        image = image[:, :, 0]
-    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
-        raise ValueError(f"image must be 8-bit grey (H, W) or BGR (H, W, 3), got shape {image.shape}")
-    if image.shape[0] < 2 or image.shape[1] < 2:
-        raise ValueError(f"image must be at least 2x2 pixels, got shape {image.shape}")
-    return image
-
-
-def as_grey(image) -> np.ndarray:
-    """Validated 8-bit grey view/copy of a grey or BGR frame (``cv2.COLOR_BGR2GRAY``)."""
-    image = _check_image(image)
-    if image.ndim == 3:
-        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    return image
 
 
 def _check_params(skip_px, threshold, restart_offset_px, on_miss) -> tuple[int, float, int]:
@@ -152,7 +127,7 @@ def algorithm1_points(image: np.ndarray, skip_px: int = 15, threshold: float = 1
         Wrong image dtype/shape or parameters.
     """
     skip_px, threshold, offset = _check_params(skip_px, threshold, restart_offset_px, on_miss)
-    grey = as_grey(image)
+    grey = as_grey(image, colour_channels=(3,))
     _, binary = cv2.threshold(grey, threshold, 255, cv2.THRESH_BINARY)  # catheter pixels = 0
     height, width = binary.shape
     points: list[tuple[int, int]] = []
@@ -267,7 +242,7 @@ def algorithm1_points_fast(image: np.ndarray, skip_px: int = 15, threshold: floa
     skip_px, threshold, offset = _check_params(skip_px, threshold, restart_offset_px, on_miss)
     if engine not in _ENGINES:
         raise ValueError(f"engine must be one of {_ENGINES}, got {engine!r}")
-    image = _check_image(image)
+    image = check_image(image)
     height, width = image.shape[:2]
     if image.ndim == 3:  # grey of the search columns only (cvtColor is per-pixel: same values)
         cols = cv2.cvtColor(np.ascontiguousarray(image[:, ::skip_px]), cv2.COLOR_BGR2GRAY)

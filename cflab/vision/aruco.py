@@ -19,37 +19,38 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from cflab.sim.boards import aruco_dictionary
-from cflab.sim.camera import CameraModel
-from cflab.vision.calibration import CameraCalibration
+from cflab._validation import as_grey
+from cflab.camera import CameraModel
+from cflab.vision.calibration import CameraCalibration, camera_model_of
+from cflab.exceptions import MarkerNotFoundError
 
-__all__ = ["MarkerNotFoundError", "MarkerPose", "ParallelCheck", "detect_markers", "check_parallel",
+__all__ = ["MarkerNotFoundError", "aruco_dictionary", "MarkerPose", "ParallelCheck", "detect_markers", "check_parallel",
            "draw_parallel_check", "plot_parallel_checks"]
 
 logger = logging.getLogger(__name__)
 
 
-class MarkerNotFoundError(ValueError):
-    """No marker of the requested dictionary (and ids) was found in the image."""
+def aruco_dictionary(dictionary: str | int | cv2.aruco.Dictionary = "DICT_4X4_50") -> cv2.aruco.Dictionary:
+    """Return an OpenCV predefined ArUco dictionary.
 
-
-def _intrinsics(calibration: CameraCalibration | CameraModel) -> tuple[np.ndarray, np.ndarray]:
-    if isinstance(calibration, CameraCalibration):
-        return np.array(calibration.camera_matrix), np.array(calibration.dist_coeffs)
-    if isinstance(calibration, CameraModel):
-        return calibration.camera_matrix, calibration.dist_coeffs
-    raise TypeError(f"calibration must be a CameraCalibration or CameraModel, got {type(calibration).__name__}")
-
-
-def _grey(image: np.ndarray) -> np.ndarray:
-    img = np.asarray(image)
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
-    if img.ndim != 2:
-        raise ValueError(f"image must be grey (H, W) or colour (H, W, 3|4), got shape {np.shape(image)}")
-    if img.dtype != np.uint8:
-        raise ValueError(f"image must be uint8, got {img.dtype}")
-    return img
+    Parameters
+    ----------
+    dictionary : str, int or cv2.aruco.Dictionary
+        A name such as ``"DICT_4X4_50"`` / ``"DICT_6X6_250"``, the matching ``cv2.aruco``
+        constant, or a dictionary object (returned unchanged).
+    """
+    if isinstance(dictionary, cv2.aruco.Dictionary):
+        return dictionary
+    if isinstance(dictionary, str):
+        const = getattr(cv2.aruco, dictionary, None)
+        if not dictionary.startswith("DICT_") or not isinstance(const, int):
+            raise ValueError(f"dictionary must name a cv2.aruco predefined dictionary (e.g. 'DICT_4X4_50'), "
+                             f"got {dictionary!r}")
+        dictionary = const
+    if isinstance(dictionary, bool) or not isinstance(dictionary, (int, np.integer)):
+        raise ValueError(f"dictionary must be a name, a cv2.aruco.DICT_* constant or a Dictionary, "
+                         f"got {dictionary!r}")
+    return cv2.aruco.getPredefinedDictionary(int(dictionary))
 
 
 def detect_markers(image: np.ndarray, dictionary: str | int = "DICT_4X4_50",
@@ -78,7 +79,7 @@ def detect_markers(image: np.ndarray, dictionary: str | int = "DICT_4X4_50",
         params.cornerRefinementMaxIterations = 100
         params.cornerRefinementMinAccuracy = 1e-3
     detector = cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
-    corners, ids, _ = detector.detectMarkers(_grey(image))
+    corners, ids, _ = detector.detectMarkers(as_grey(np.asarray(image)))
     if ids is None or len(ids) == 0:
         return np.zeros(0, dtype=int), []
     return np.asarray(ids).reshape(-1).astype(int), [np.asarray(c, np.float64).reshape(4, 2) for c in corners]
@@ -214,7 +215,8 @@ def check_parallel(image: np.ndarray, calibration: CameraCalibration | CameraMod
         raise ValueError(f"marker_length_m must be > 0, got {marker_length_m!r}")
     if not (math.isfinite(tolerance_deg) and tolerance_deg >= 0):
         raise ValueError(f"tolerance_deg must be >= 0, got {tolerance_deg!r}")
-    k, d = _intrinsics(calibration)
+    model = camera_model_of(calibration)
+    k, d = model.camera_matrix, model.dist_coeffs
     found_ids, corners = detect_markers(image, dictionary)
     keep = [i for i, mid in enumerate(found_ids) if ids is None or mid in set(ids)]
     if not keep:
@@ -265,7 +267,8 @@ def draw_parallel_check(image: np.ndarray, result: ParallelCheck,
     -------
     (H, W, 3) uint8 ndarray (BGR)
     """
-    k, d = _intrinsics(calibration)
+    model = camera_model_of(calibration)
+    k, d = model.camera_matrix, model.dist_coeffs
     img = np.asarray(image)
     vis = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img.copy()
     length = axis_length_m or 0.6 * result.marker_length_m

@@ -2,7 +2,7 @@
 
 The thesis calibrated its Logitech C920 with a chessboard and OpenCV (``findChessboardCorners``,
 ``calibrateCamera``; §2.3.2). :func:`calibrate_chessboard` does the same on real photographs or
-on digital-twin views (:mod:`cflab.sim.boards`):
+on digital-twin views (:mod:`cflab.sim.targets`):
 
 1. every image is read (file path or array; colour is converted to grey) and all must share one
    size;
@@ -36,13 +36,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cflab.sim.camera import CameraModel
+from cflab._validation import as_grey
+from cflab.camera import CameraModel
+from cflab.exceptions import CalibrationError
 
 __all__ = [
     "CalibrationError",
     "CameraCalibration",
     "ChessboardDetection",
     "calibrate_chessboard",
+    "camera_model_of",
     "detect_chessboard",
     "load_images",
     "subpix_half_window_px",
@@ -60,41 +63,15 @@ _FORMAT_VERSION = 1
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
 
 
-class CalibrationError(ValueError):
-    """Calibration inputs are unusable (too few views, mixed sizes, unreadable files)."""
-
-
 # --------------------------------------------------------------------------------------------
 # image input
 
 
 def _to_grey(img: np.ndarray, name: str) -> np.ndarray:
-    arr = np.asarray(img)
-    if arr.ndim == 3 and arr.shape[2] == 1:
-        arr = arr[..., 0]
-    if arr.ndim == 3 and arr.shape[2] in (3, 4):
-        if arr.dtype != np.uint8:
-            arr = _to_uint8(arr, name)
-        code = cv2.COLOR_BGR2GRAY if arr.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
-        arr = cv2.cvtColor(arr, code)
-    if arr.ndim != 2 or arr.size == 0:
-        raise CalibrationError(f"{name}: expected a grey (H, W) or colour (H, W, 3|4) image, got shape {arr.shape}")
-    return _to_uint8(arr, name)
-
-
-def _to_uint8(arr: np.ndarray, name: str) -> np.ndarray:
-    if arr.dtype == np.uint8:
-        return arr
-    if arr.dtype == np.uint16:
-        return (arr >> 8).astype(np.uint8)
-    if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.number):
-        raise CalibrationError(f"{name}: unsupported image dtype {arr.dtype}")
-    a = arr.astype(np.float64)
-    if not np.all(np.isfinite(a)):
-        raise CalibrationError(f"{name}: image contains NaN or inf")
-    if a.max() <= 1.0 and np.issubdtype(arr.dtype, np.floating):
-        a = a * 255.0  # float images in [0, 1]
-    return np.clip(np.rint(a), 0, 255).astype(np.uint8)
+    try:
+        return as_grey(np.asarray(img), name, convert=True)
+    except ValueError as exc:
+        raise CalibrationError(str(exc)) from None
 
 
 def load_images(images: Sequence[str | Path | np.ndarray]) -> tuple[list[np.ndarray], list[str]]:
@@ -243,16 +220,15 @@ def _as_matrix(value, shape, name) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class CameraCalibration:
-    """Result of a chessboard calibration (intrinsics, distortion, quality).
+    """Result of a chessboard calibration: the camera model and the calibration's quality.
+
+    Build one from OpenCV's outputs with :meth:`from_opencv`; ``camera_matrix``,
+    ``dist_coeffs`` and ``image_size_px`` are read from :attr:`camera`.
 
     Parameters
     ----------
-    camera_matrix : (3, 3) array_like
-        Intrinsic matrix ``K`` (px).
-    dist_coeffs : (5,) array_like
-        Distortion ``(k1, k2, p1, p2, k3)`` (dimensionless).
-    image_size_px : (int, int)
-        ``(width, height)`` px.
+    camera : CameraModel
+        The calibrated intrinsics and distortion (:class:`cflab.camera.CameraModel`).
     rms_error_px : float
         Overall RMS reprojection error of the used views, px.
     per_view_errors_px : (M,) array_like
@@ -271,9 +247,7 @@ class CameraCalibration:
         Refined corners of each used view, px (not saved to JSON).
     """
 
-    camera_matrix: np.ndarray
-    dist_coeffs: np.ndarray
-    image_size_px: tuple[int, int]
+    camera: CameraModel
     rms_error_px: float
     per_view_errors_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
     used_views: tuple = ()
@@ -285,18 +259,8 @@ class CameraCalibration:
     image_points_px: tuple | None = None
 
     def __post_init__(self) -> None:
-        k = _as_matrix(self.camera_matrix, (3, 3), "camera_matrix")
-        if not (k[0, 0] > 0 and k[1, 1] > 0 and np.allclose(k[2], [0, 0, 1]) and k[1, 0] == 0 and k[0, 1] == 0):
-            raise ValueError(f"camera_matrix must be [[fx,0,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0, got {k.tolist()}")
-        object.__setattr__(self, "camera_matrix", k)
-        object.__setattr__(self, "dist_coeffs", _as_matrix(self.dist_coeffs, (5,), "dist_coeffs"))
-        try:
-            w, h = (int(v) for v in self.image_size_px)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"image_size_px must be (width, height), got {self.image_size_px!r}") from exc
-        if w <= 0 or h <= 0:
-            raise ValueError(f"image_size_px must be positive, got {self.image_size_px!r}")
-        object.__setattr__(self, "image_size_px", (w, h))
+        if not isinstance(self.camera, CameraModel):
+            raise ValueError(f"camera must be a CameraModel, got {type(self.camera).__name__}")
         if not (isinstance(self.rms_error_px, (int, float, np.floating)) and math.isfinite(self.rms_error_px)
                 and self.rms_error_px >= 0):
             raise ValueError(f"rms_error_px must be a finite number >= 0, got {self.rms_error_px!r}")
@@ -327,26 +291,68 @@ class CameraCalibration:
                 arr.setflags(write=False)
                 object.__setattr__(self, name, arr)
 
+    @classmethod
+    def from_opencv(cls, camera_matrix, dist_coeffs, image_size_px, rms_error_px: float,
+                    **results) -> CameraCalibration:
+        """Build from OpenCV's ``K`` (3×3, zero skew), distortion (5,) and ``(width, height)``;
+        ``results`` are the other fields (``per_view_errors_px``, ``used_views``, ...)."""
+        k = _as_matrix(camera_matrix, (3, 3), "camera_matrix")
+        if not (k[0, 0] > 0 and k[1, 1] > 0 and np.allclose(k[2], [0, 0, 1]) and k[1, 0] == 0
+                and k[0, 1] == 0):
+            raise ValueError("camera_matrix must be [[fx,0,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0,"
+                             f" got {k.tolist()}")
+        d = _as_matrix(dist_coeffs, (5,), "dist_coeffs")
+        try:
+            w, h = (int(v) for v in image_size_px)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"image_size_px must be (width, height), got {image_size_px!r}") \
+                from exc
+        if w <= 0 or h <= 0:
+            raise ValueError(f"image_size_px must be positive, got {image_size_px!r}")
+        camera = CameraModel(fx_px=float(k[0, 0]), fy_px=float(k[1, 1]), cx_px=float(k[0, 2]),
+                             cy_px=float(k[1, 2]), dist=tuple(float(c) for c in d), width_px=w,
+                             height_px=h)
+        return cls(camera, rms_error_px, **results)
+
     # ------------------------------------------------------------------ accessors
+    @property
+    def camera_matrix(self) -> np.ndarray:
+        """Intrinsic matrix ``K`` (px), read-only."""
+        k = self.camera.camera_matrix
+        k.setflags(write=False)
+        return k
+
+    @property
+    def dist_coeffs(self) -> np.ndarray:
+        """Distortion ``(k1, k2, p1, p2, k3)``, read-only."""
+        d = self.camera.dist_coeffs
+        d.setflags(write=False)
+        return d
+
+    @property
+    def image_size_px(self) -> tuple[int, int]:
+        """``(width, height)`` px."""
+        return self.camera.image_size
+
     @property
     def fx_px(self) -> float:
         """Focal length along u, px."""
-        return float(self.camera_matrix[0, 0])
+        return self.camera.fx_px
 
     @property
     def fy_px(self) -> float:
         """Focal length along v, px."""
-        return float(self.camera_matrix[1, 1])
+        return self.camera.fy_px
 
     @property
     def cx_px(self) -> float:
         """Principal point u, px."""
-        return float(self.camera_matrix[0, 2])
+        return self.camera.cx_px
 
     @property
     def cy_px(self) -> float:
         """Principal point v, px."""
-        return float(self.camera_matrix[1, 2])
+        return self.camera.cy_px
 
     @property
     def n_views(self) -> int:
@@ -354,10 +360,8 @@ class CameraCalibration:
         return int(self.per_view_errors_px.size)
 
     def to_camera_model(self) -> CameraModel:
-        """The calibration as a :class:`cflab.sim.camera.CameraModel` (drops any skew)."""
-        w, h = self.image_size_px
-        return CameraModel(fx_px=self.fx_px, fy_px=self.fy_px, cx_px=self.cx_px, cy_px=self.cy_px,
-                           dist=tuple(float(c) for c in self.dist_coeffs), width_px=w, height_px=h)
+        """The calibrated :class:`cflab.camera.CameraModel` (same as :attr:`camera`)."""
+        return self.camera
 
     def summary(self) -> dict:
         """Headline numbers: fx, fy, cx, cy (px), k1, k2, p1, p2, k3, RMS (px), views."""
@@ -440,7 +444,7 @@ class CameraCalibration:
                                          or not isinstance(kwargs["rms_error_px"], (int, float))):
             raise ValueError(f"{source}: rms_error_px must be a number, got {kwargs['rms_error_px']!r}")
         try:
-            return cls(**kwargs)
+            return cls.from_opencv(**kwargs)
         except (ValueError, TypeError) as exc:
             raise ValueError(f"{source}: {exc}") from None
 
@@ -561,8 +565,8 @@ def calibrate_chessboard(images: Sequence[str | Path | np.ndarray], pattern_size
             used_pts = [used_pts[i] for i in keep]
             rms, k, d, rvecs, tvecs, per_view = _calibrate(obj, used_pts, size, flags)
             logger.info("recalibrated on %d views: RMS %.4f px", len(used_names), rms)
-    return CameraCalibration(
-        camera_matrix=k, dist_coeffs=d, image_size_px=size, rms_error_px=rms,
+    return CameraCalibration.from_opencv(
+        k, d, size, rms,
         per_view_errors_px=per_view, used_views=tuple(used_names), rejected_views=tuple(rejected),
         pattern_size=ps, square_size_m=square_size_m,
         rvecs=np.array([np.ravel(r) for r in rvecs]), tvecs=np.array([np.ravel(t) for t in tvecs]),
@@ -574,12 +578,19 @@ def calibrate_chessboard(images: Sequence[str | Path | np.ndarray], pattern_size
 # undistortion
 
 
-def _km_dist(calibration: CameraCalibration | CameraModel) -> tuple[np.ndarray, np.ndarray]:
+def camera_model_of(calibration: CameraCalibration | CameraModel) -> CameraModel:
+    """The :class:`~cflab.camera.CameraModel` of a calibration result or a model itself."""
     if isinstance(calibration, CameraCalibration):
-        return np.array(calibration.camera_matrix), np.array(calibration.dist_coeffs)
+        return calibration.camera
     if isinstance(calibration, CameraModel):
-        return calibration.camera_matrix, calibration.dist_coeffs
-    raise TypeError(f"calibration must be a CameraCalibration or CameraModel, got {type(calibration).__name__}")
+        return calibration
+    raise TypeError("calibration must be a CameraCalibration or CameraModel, got "
+                    f"{type(calibration).__name__}")
+
+
+def _km_dist(calibration: CameraCalibration | CameraModel) -> tuple[np.ndarray, np.ndarray]:
+    model = camera_model_of(calibration)
+    return model.camera_matrix, model.dist_coeffs
 
 
 def undistort(image: np.ndarray, calibration: CameraCalibration | CameraModel) -> np.ndarray:

@@ -38,7 +38,8 @@ import logging
 import cv2
 import numpy as np
 
-from .algorithm1 import CatheterNotFoundError, as_grey
+from cflab._validation import as_grey
+from cflab.exceptions import CatheterNotFoundError
 
 __all__ = ["centreline_points", "CentrelineDebug"]
 
@@ -181,7 +182,7 @@ def centreline_points(image: np.ndarray, *, step_px: float = 3.0, contrast: floa
         raise ValueError(f"background_px must be >= 5, got {background_px!r}")
     if int(refine_iterations) < 1:
         raise ValueError(f"refine_iterations must be >= 1, got {refine_iterations!r}")
-    grey = as_grey(image)
+    grey = as_grey(image, colour_channels=(3,))
     h, w = grey.shape
     # 1. background (half resolution) and dark mask by a ratio test
     small = cv2.resize(grey, (w // 2, h // 2), interpolation=cv2.INTER_AREA)

@@ -28,7 +28,7 @@ our default. ``fill="resample"`` instead resamples the polyline by arc length to
 ``n_points`` points from the first point to the tip (all features move with the shape).
 A frame with *more* points than ``n_points`` keeps its first ``n_points − 1`` points and the
 tip (``repeat``). With ``n_points=None`` the count is resolved from the data:
-:func:`cflab.features.features_from_dataset` uses the largest count over the data set (the
+:func:`cflab.feature_cache.features_from_dataset` uses the largest count over the data set (the
 full-length frame — the thesis's rule); single frames need an explicit ``n_points``.
 
 Undistortion (``undistort=True``): the *points* are undistorted with the camera calibration
@@ -46,8 +46,8 @@ from typing import Any
 
 import numpy as np
 
-from .algorithm1 import CatheterNotFoundError, algorithm1_points, algorithm1_points_fast
-from .centreline import centreline_points
+from cflab.vision.algorithm1 import CatheterNotFoundError, algorithm1_points, algorithm1_points_fast
+from cflab.vision.centreline import centreline_points
 
 __all__ = ["CatheterNotFoundError", "FeatureSettings", "algorithm1_points", "algorithm1_points_fast",
            "centreline_points", "thesis_dimension", "points_to_vector", "THESIS_DIMENSIONS",
@@ -252,11 +252,11 @@ class FeatureSettings:
         n = self.n_points
         if n is None:
             raise ValueError("FeatureSettings.n_points is None: set it (settings.with_n_points(n)) "
-                             "or use cflab.features.features_from_dataset, which resolves it")
+                             "or use cflab.feature_cache.features_from_dataset, which resolves it")
         return points_to_vector(self.points(image, calibration), n, self.fill)
 
     def _undistort(self, pts: np.ndarray, calibration: Any) -> np.ndarray:
-        from . import calibration as calib  # lazy: optional dependency on the calibration module
+        from cflab.vision import calibration as calib  # lazy: optional dependency on the calibration module
 
         if calibration is None:
             calibration = _load_calibration(self.calibration_path)
@@ -292,7 +292,7 @@ _CALIBRATIONS: dict = {}
 
 
 def _load_calibration(path: str):
-    from .calibration import CameraCalibration
+    from cflab.vision.calibration import CameraCalibration
 
     if path not in _CALIBRATIONS:
         _CALIBRATIONS[path] = CameraCalibration.load(path)

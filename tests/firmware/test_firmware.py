@@ -16,8 +16,8 @@ import serial
 from cflab.devices import TravelLimitError
 from cflab.hardware import protocol as P
 from cflab.hardware.protocol import ErrorCode
-from cflab.hardware.serial_link import (DeviceErrorCode, DeviceTravelLimitError, SerialLink,
-                                        SerialLinkConfig)
+from cflab.config import SerialPortConfig
+from cflab.hardware.serial_link import DeviceErrorCode, DeviceTravelLimitError, SerialLink
 
 from .simboard import F_CPU_HZ, PORTB, PORTD, SimBoard
 from .fuzzcases import ModelState, make_case
@@ -31,7 +31,7 @@ CYCLES_PER_MS = F_CPU_HZ // 1000
 
 def _link(board: SimBoard, **kw) -> SerialLink:
     kw.setdefault("timeout_s", 3.0)
-    return SerialLink(SerialLinkConfig(port=board.port, **kw))
+    return SerialLink(SerialPortConfig(port=board.port, **kw))
 
 
 def _wait_for_watchdog_stop(board: SimBoard, index: int):
@@ -199,7 +199,7 @@ def test_corrupted_lines_rejected_without_pin_change(sim_board):
     link.motor.set_pwm(100)
     raw = RawPort(sim_board.port)
     try:
-        link._stop_keepalive()
+        link.stop_keepalive()
         raw.send(P.frame(b"900 CFG -1000 8000 800 50 10000"))  # long watchdog for this test
         assert raw.reply().ok
         good = P.frame(b"901 MOVE 5")
@@ -296,8 +296,9 @@ def test_heartbeat_oscillates_and_returns_to_rest(sim_board):
 def test_watchdog_stops_motor_after_host_process_is_killed(sim_board, tmp_path):
     script = textwrap.dedent(f"""
         import sys, time
-        from cflab.hardware.serial_link import SerialLink, SerialLinkConfig
-        link = SerialLink(SerialLinkConfig(port={sim_board.port!r}, timeout_s=3.0))
+        from cflab.config import SerialPortConfig
+from cflab.hardware.serial_link import SerialLink
+        link = SerialLink(SerialPortConfig(port={sim_board.port!r}, timeout_s=3.0))
         link.motor.set_pwm(200)
         print("READY", flush=True)
         time.sleep(600)
@@ -339,10 +340,11 @@ import sys, time
 from types import SimpleNamespace
 from cflab.control import PDConfig, sine_reference
 from cflab.control.loop import SafetyConfig, TruthFrameEstimator, run_loop
-from cflab.hardware.serial_link import SerialLink, SerialLinkConfig
+from cflab.config import SerialPortConfig
+from cflab.hardware.serial_link import SerialLink
 from cflab.sim.manipulator import ManipulatorConfig, open_manipulator_twin
 
-link = SerialLink(SerialLinkConfig(port=sys.argv[1], timeout_s=3.0))
+link = SerialLink(SerialPortConfig(port=sys.argv[1], timeout_s=3.0))
 plant = open_manipulator_twin(ManipulatorConfig(render=False), seed=0)
 
 

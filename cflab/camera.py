@@ -1,4 +1,6 @@
-"""Pinhole camera with Brown–Conrady distortion, and ray-casting onto planar objects.
+"""The camera model (foundation layer): pinhole + Brown–Conrady distortion, plane poses, and
+ray-casting onto planar objects. :class:`CameraModel` is cflab's one intrinsics type: the rig
+configuration, the calibration result and the twin's renderer all hold one.
 
 The model follows OpenCV's convention exactly: a camera-frame point ``(X, Y, Z)`` (metres,
 ``x`` right, ``y`` down, ``z`` along the optical axis) has ideal normalized coordinates
@@ -28,10 +30,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cflab._validation import FINITE, POSITIVE, Integer, Validated, Vector, check
+
 __all__ = [
     "CameraModel",
     "PlanePose",
     "plane_coordinates",
+    "rot_x",
+    "rot_y",
 ]
 
 logger = logging.getLogger(__name__)
@@ -58,7 +64,7 @@ def _as_points(a: np.ndarray, ncols: int, name: str) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class CameraModel:
+class CameraModel(Validated):
     """Intrinsics and Brown–Conrady distortion of a camera (OpenCV convention).
 
     Parameters
@@ -82,31 +88,21 @@ class CameraModel:
     width_px: int = 640
     height_px: int = 480
 
-    def __post_init__(self) -> None:
-        for name in ("fx_px", "fy_px"):
-            val = getattr(self, name)
-            if not (_is_real(val) and math.isfinite(val) and val > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {val!r}")
-            object.__setattr__(self, name, float(val))
-        for name in ("width_px", "height_px"):
-            val = getattr(self, name)
-            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val <= 0:
-                raise ValueError(f"{name} must be a positive integer, got {val!r}")
-            object.__setattr__(self, name, int(val))
+    _prefix = "camera"
+    _constraints = {"fx_px": POSITIVE, "fy_px": POSITIVE, "width_px": Integer(1),
+                    "height_px": Integer(1), "cx_px": FINITE, "cy_px": FINITE,
+                    "dist": Vector(5, what="must be 5 finite numbers (k1, k2, p1, p2, k3)")}
+
+    def _check_relations(self) -> None:
         for name, size in (("cx_px", self.width_px), ("cy_px", self.height_px)):
             val = getattr(self, name)
-            if not (_is_real(val) and math.isfinite(val)):
-                raise ValueError(f"{name} must be a finite number, got {val!r}")
-            if not (0.0 <= val <= size - 1):
-                raise ValueError(f"{name}={val!r} must lie inside the image [0, {size - 1}] px")
-            object.__setattr__(self, name, float(val))
-        try:
-            coeffs = tuple(float(c) for c in self.dist)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"dist must be 5 finite numbers (k1, k2, p1, p2, k3), got {self.dist!r}") from exc
-        if len(coeffs) != 5 or not all(math.isfinite(c) for c in coeffs):
-            raise ValueError(f"dist must be 5 finite numbers (k1, k2, p1, p2, k3), got {self.dist!r}")
-        object.__setattr__(self, "dist", coeffs)
+            check(0.0 <= val <= size - 1, f"camera.{name}",
+                  f"must lie inside the image [0, {size - 1}] px", val)
+        for name in ("fx_px", "fy_px", "cx_px", "cy_px"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        for name in ("width_px", "height_px"):
+            object.__setattr__(self, name, int(getattr(self, name)))
+        object.__setattr__(self, "dist", tuple(float(c) for c in self.dist))
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -294,12 +290,14 @@ def _pixel_rays_cached(camera: CameraModel) -> np.ndarray:
     return rays
 
 
-def _rot_x(angle_rad: float) -> np.ndarray:
+def rot_x(angle_rad: float) -> np.ndarray:
+    """Rotation matrix about ``x`` by ``angle_rad`` (rad)."""
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
-def _rot_y(angle_rad: float) -> np.ndarray:
+def rot_y(angle_rad: float) -> np.ndarray:
+    """Rotation matrix about ``y`` by ``angle_rad`` (rad)."""
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
@@ -411,7 +409,7 @@ class PlanePose:
             raise ValueError(f"origin_px must be finite, got {origin_px!r}")
         tx, ty = (math.radians(float(t)) for t in tilt_deg)
         base = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # columns e1, e2, n
-        rot = base @ _rot_x(tx) @ _rot_y(ty)
+        rot = base @ rot_x(tx) @ rot_y(ty)
         origin = distance_m * np.array(
             [(u - camera.cx_px) / camera.fx_px, (v - camera.cy_px) / camera.fy_px, 1.0]
         )

@@ -6,7 +6,7 @@ simulator moves the surface (``HEARTBEAT``: 1 mm zero-to-peak at 1.2 Hz, 72 beat
 
 Metrics per run (:func:`run_metrics`), against the true force (twin) and against the estimate:
 RMS error ± std of ``|error|`` (the thesis's "0.01 ± 0.01 N"), and for steps the 10–90 % rise
-time, overshoot and 5 % settling time (:func:`cflab.control.metrics.step_metrics`, i.e.
+time, overshoot and 5 % settling time (:func:`cflab.control.performance.step_metrics`, i.e.
 :func:`control.step_info`).
 
 Gain tuning (:func:`tune_gains`) — repeatable, no hand editing: a log-spaced grid over
@@ -34,10 +34,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .loop import ControlResult, SafetyConfig, TruthFrameEstimator, run_loop
-from .metrics import rms_error, step_metrics
-from .pd import PDConfig
-from .references import Reference, levels_reference, sine_reference, step_reference
+from cflab.config.twins import ManipulatorConfig
+from cflab.control.loop import ControlResult, SafetyConfig, TruthFrameEstimator, run_loop
+from cflab.control.performance import rms_error, step_metrics
+from cflab.control.pd import PDConfig
+from cflab.rigs import open_manipulator_rig
+from cflab.control.references import Reference, levels_reference, sine_reference, step_reference
 
 __all__ = ["EXPERIMENTS", "HEARTBEAT", "PERIODS_S", "run_name", "make_reference",
            "run_experiment", "run_metrics", "run_suite", "write_metrics", "tune_gains",
@@ -105,12 +107,10 @@ def run_metrics(res: ControlResult, reference: Reference) -> dict:
 
 
 def _open(manip_config, seed: int, render: bool):
-    from ..sim.manipulator import ManipulatorConfig, open_manipulator_twin
-
     cfg = manip_config or ManipulatorConfig()
     if cfg.render != render:
         cfg = dataclasses.replace(cfg, render=render)
-    return open_manipulator_twin(cfg, seed=seed)
+    return open_manipulator_rig(cfg, seed=seed)
 
 
 def run_experiment(estimator, experiment: str, pd: PDConfig, *, beating: bool = False,
@@ -284,32 +284,12 @@ def tune_gains(period_s: float, *, quick: bool = False, seed: int = 0, manip_con
 
 # ------------------------------------------------------------------------------ plant limits
 def plant_limits(manip_config=None, *, forces_N=(0.05, 0.1, 0.2, 0.3)) -> dict:
-    """What the motor allows: max |F| rate (N/s) at several forces, the fastest possible 0→0.2 N
-    rise (10–90 %, full duty from rest, s) and each sinusoid's required peak rate (N/s)."""
-    from ..sim.manipulator import ManipulatorConfig, ManipulatorTwin
-
+    """What the motor allows (twin): max |F| rate (N/s) at several forces, the fastest possible
+    0→0.2 N rise (10–90 %, full duty from rest, s) and each sinusoid's required peak rate (N/s);
+    see :meth:`cflab.sim.manipulator.ManipulatorTwin.plant_limits`."""
     cfg = dataclasses.replace(manip_config or ManipulatorConfig(), render=False)
-    tw = ManipulatorTwin(cfg)
-    rates = {f"{f:g}": tw.max_force_rate_N_per_s(f) for f in forces_N}
-    # full-duty run from rest: time from 10 % to 90 % of 0.2 N (open loop)
-    tw2 = ManipulatorTwin(cfg)
-    t10 = t90 = None
-    while tw2.t_s < 10.0 and t90 is None:
-        tw2.command(255)
-        tw2.advance(1 / 30)
-        f = tw2.force_magnitude_N
-        if t10 is None and f >= 0.02:
-            t10 = tw2.t_s
-        if f >= 0.18:
-            t90 = tw2.t_s
-    return {"max_speed_mm_per_s": cfg.max_speed_m_per_s * 1e3,
-            "max_force_rate_N_per_s": rates,
-            "min_rise_time_0p2N_s": (t90 - t10) if (t10 is not None and t90 is not None)
-            else float("nan"),
-            "sine_peak_rate_required_N_per_s": {"0.5 Hz": 0.1 * 2 * math.pi * 0.5,
-                                                "1 Hz": 0.1 * 2 * math.pi * 1.0},
-            "lead_m": cfg.lead_m, "frame_latency_s": cfg.frame_latency_frames / cfg.camera_fps,
-            "command_latency_s": cfg.command_latency_s}
+    with open_manipulator_rig(cfg) as rig:
+        return rig.twin.plant_limits(forces_N)
 
 
 # ------------------------------------------------------------------------------ figures

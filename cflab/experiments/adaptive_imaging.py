@@ -20,8 +20,8 @@ import math
 
 import numpy as np
 
-from ..sim.manipulator import ManipulatorConfig
-from ..sim.manipulator3d import AdaptiveImagingConfig, Manipulator3DTwin, open_manipulator3d_twin
+from cflab.config.twins import AdaptiveImagingConfig, ManipulatorConfig
+from cflab.rigs import open_manipulator_rig
 
 __all__ = ["sweep", "roll_sweep", "knob_sweep", "roll_run", "summary_metrics", "ROLLS_DEG",
            "KNOBS_RAD"]
@@ -46,10 +46,10 @@ def sweep(estimator, *, roll_deg: float = 0.0, knob_rad: float = 0.0, tracking: 
         ``flagged`` (bool; True also where no catheter was found — the loop stops then too),
         ``found``, ``view_error_m``/``view_error_rad`` of the camera, and the inputs.
     """
-    from ..vision import CatheterNotFoundError
+    from cflab.vision import CatheterNotFoundError
 
-    twin = Manipulator3DTwin(ManipulatorConfig(), seed=seed, tracking=tracking,
-                             knob_rad=knob_rad, imaging=imaging)
+    twin = open_manipulator_rig(ManipulatorConfig(), three_d=True, seed=seed, tracking=tracking,
+                                knob_rad=knob_rad, imaging=imaging).twin
     roll = math.radians(roll_deg)
     if roll != 0.0 or tracking:
         twin.set_roll(roll)
@@ -134,11 +134,11 @@ def roll_run(estimator, *, tracking: bool, roll_deg: float = 40.0, t_roll_s: flo
              name: str | None = None):
     """PD control to a constant ``force_N`` while the handle rolls to ``roll_deg`` at
     ``t_roll_s`` (servo speed limited). Returns ``(ControlResult, twin)``."""
-    from ..control.loop import SafetyConfig, run_loop
-    from ..control.pd import PDConfig
-    from ..control.references import step_reference
+    from cflab.control.loop import SafetyConfig, run_loop
+    from cflab.control.pd import PDConfig
+    from cflab.control.references import step_reference
 
-    rig = open_manipulator3d_twin(seed=seed, tracking=tracking)
+    rig = open_manipulator_rig(three_d=True, seed=seed, tracking=tracking)
     rig.twin.schedule_roll(rig.twin.t_s + t_roll_s, math.radians(roll_deg))
     res = run_loop(rig, estimator, step_reference(force_N, duration_s), pd or PDConfig(),
                    safety=safety or SafetyConfig(), seed=seed,

@@ -27,18 +27,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..config import CameraDeviceConfig
-from ..devices import DeviceError
+from cflab.config import CameraDeviceConfig
+from cflab.devices import DeviceError
+from cflab.exceptions import CameraError  # noqa: F401
 
 __all__ = ["CameraError", "OpenCVCamera", "ImageFolderCamera", "open_camera", "IMAGE_SUFFIXES"]
 
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm")
-
-
-class CameraError(DeviceError):
-    """The camera (device, file or folder, named in the message) cannot be opened or gives no frames."""
 
 
 class _Postprocess:
@@ -60,7 +57,7 @@ class _Postprocess:
         elif not self.grey and frame.ndim == 2:
             frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
         if self.calibration is not None:
-            from ..vision.calibration import undistort
+            from cflab.vision.calibration import undistort
 
             frame = undistort(frame, self.calibration)
         return frame
@@ -277,7 +274,7 @@ def open_camera(config: CameraDeviceConfig, base_dir: str | Path = ".") -> OpenC
     base = Path(base_dir)
     cal = None
     if config.calibration_file:
-        from ..vision.calibration import CameraCalibration
+        from cflab.vision.calibration import CameraCalibration
 
         cal_path = Path(config.calibration_file)
         cal_path = cal_path if cal_path.is_absolute() else base / cal_path

@@ -8,39 +8,17 @@ unloaded tangent, y toward the side the shaft bends under positive fy), images 8
 
 from __future__ import annotations
 
-import time
+import logging
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from cflab.exceptions import DeviceError
 
-__all__ = [
-    "DeviceError",
-    "TravelLimitError",
-    "LinkLostError",
-    "ForceReading",
-    "Camera",
-    "ForceSensor",
-    "Stage",
-    "Clock",
-    "WallClock",
-    "InsertionMotor",
-    "Heartbeat",
-    "ResumePoint",
-    "Rig",
-]
+log = logging.getLogger(__name__)
 
-
-class DeviceError(RuntimeError):
-    """A device refused or failed an operation."""
-
-
-class TravelLimitError(DeviceError, ValueError):
-    """A stage move would leave the configured travel limits; nothing was moved."""
-
-
-class LinkLostError(DeviceError):
-    """The link to a device (serial, DAQ, camera) was lost or timed out."""
+__all__ = ["ForceReading", "Camera", "ForceSensor", "Stage", "InsertionMotor", "Heartbeat",
+           "Clock", "ResumePoint", "Rig"]
 
 
 @dataclass(frozen=True)
@@ -148,32 +126,6 @@ class Clock(Protocol):
         """Wait ``dt_s`` seconds (the twin advances its simulated time)."""
 
 
-class WallClock:
-    """The bench's :class:`Clock`: seconds since creation; :meth:`sleep` really waits.
-
-    Sleeps end within about a millisecond of the target (a coarse ``time.sleep`` and a short
-    fine wait), so a control loop paced by it keeps its period.
-    """
-
-    def __init__(self) -> None:
-        self._t0 = time.perf_counter()
-
-    def now_s(self) -> float:
-        """Seconds since the clock was created."""
-        return time.perf_counter() - self._t0
-
-    def sleep(self, dt_s: float) -> None:
-        """Wait ``dt_s`` seconds."""
-        if dt_s < 0:
-            raise ValueError(f"sleep duration must be >= 0, got {dt_s}")
-        end = time.perf_counter() + dt_s
-        while True:
-            left = end - time.perf_counter()
-            if left <= 0:
-                return
-            time.sleep(min(left, 0.002) if left < 0.004 else left - 0.002)
-
-
 @dataclass(frozen=True)
 class ResumePoint:
     """What an interrupted acquisition had done, read back from the data set.
@@ -216,33 +168,55 @@ class Rig:
         The heartbeat simulator.
     servos : dict
         Named servos (e.g. ``"roll"``, ``"knob"``) of the manipulator.
+    extras : dict
+        Backend-specific handles for bring-up and diagnostics, e.g. on the bench ``"link"``
+        (the UNO's :class:`~cflab.hardware.serial_link.SerialLink`), ``"ati"`` (the parsed
+        calibration file) and ``"base_dir"``; also reachable as attributes (``rig.link``).
+    resume_moves_stage : bool
+        Hardware: :meth:`resume` moves the stage back to the data set's last position
+        (the bench does); otherwise a stage found elsewhere is an error.
     """
 
     backend: str
     camera: Camera
-    sensor: ForceSensor
-    stage: Stage
+    sensor: ForceSensor | None
+    stage: Stage | None
     clock: Clock
     config: Any = None
     twin: Any = None
     motor: Any = None
     heartbeat: Any = None
     servos: dict = field(default_factory=dict)
+    extras: dict = field(default_factory=dict)
+    resume_moves_stage: bool = False
     _closers: list = field(default_factory=list, repr=False)
 
     def ground_truth(self) -> dict:
         """Twin only: true quantities of the current state (e.g. ``fx_true_N``); ``{}`` on hardware."""
         return self.twin.ground_truth() if self.twin is not None else {}
 
+    def __getattr__(self, name: str) -> Any:
+        extras = self.__dict__.get("extras") or {}
+        if name in extras:
+            return extras[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
     def resume(self, point: ResumePoint) -> None:
-        """Bring the rig to the state an interrupted acquisition had reached."""
+        """Bring the rig to the state an interrupted acquisition had reached: the twin restores
+        its state; on hardware the stage must stand at the data set's last position (with
+        ``resume_moves_stage`` it is moved back there first). Then the tare is restored."""
         if self.twin is not None:
             self.twin.resume(point)
-        else:  # hardware: the stage must still be where the data set says; restore the tare
-            if self.stage.position_steps != (point.stage_steps[-1] if point.stage_steps else 0):
-                raise DeviceError(
-                    f"cannot resume: stage is at {self.stage.position_steps} micro-steps but the "
-                    f"data set's last sample was taken at {point.stage_steps[-1]}")
+        else:
+            target = point.stage_steps[-1] if point.stage_steps else 0
+            delta = target - self.stage.position_steps
+            if delta and self.resume_moves_stage:
+                log.warning("resuming: moving the stage %+d micro-steps back to the data set's "
+                            "last position (%d)", delta, target)
+                self.stage.move_steps(delta)
+            if self.stage.position_steps != target:
+                raise DeviceError(f"cannot resume: stage at {self.stage.position_steps} "
+                                  f"micro-steps, the data set's last sample at {target}")
         self.sensor.set_tare(point.tare)
 
     def close(self) -> None:

@@ -189,7 +189,7 @@ def plot_fig_3_3(dataset, rows, skip_px: int = 15, threshold: float = 100):
     """Fig 3.3 for some frames: (a) original, (b) binary, (c) search paths, (d) points."""
     import matplotlib.pyplot as plt
 
-    from .vision import algorithm1_points
+    from cflab.vision import algorithm1_points
 
     fig, axes = plt.subplots(len(rows), 4, figsize=(16, 3.2 * len(rows)), squeeze=False)
     titles = ["(a) original", f"(b) binary (threshold {threshold:g})",
@@ -224,7 +224,7 @@ def plot_robust_vs_algorithm1(frames: dict, truths: dict, skip_px: int = 15,
     """
     import matplotlib.pyplot as plt
 
-    from .vision import CatheterNotFoundError, algorithm1_points, centreline_points
+    from cflab.vision import CatheterNotFoundError, algorithm1_points, centreline_points
 
     fig, axes = plt.subplots(1, len(frames), figsize=(7 * len(frames), 5), squeeze=False)
     for ax, (name, img) in zip(axes[0], frames.items()):

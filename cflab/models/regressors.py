@@ -17,9 +17,9 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.svm import LinearSVR
 from sklearn.utils.validation import check_is_fitted
 
-from ._keras import keras as _keras
-from .configs import ModelConfig
-from .numpy_net import NumpyNet
+from cflab.models._keras import keras as _keras
+from cflab.models.configs import ModelConfig
+from cflab.models.numpy_net import NumpyNet
 
 __all__ = ["DenseForceRegressor", "build_network", "make_model", "make_pipeline"]
 

@@ -22,9 +22,9 @@ import tty
 from dataclasses import dataclass
 from typing import Callable
 
-from ._pty import PtyDevice
-from . import protocol as P
-from .protocol import ErrorCode
+from cflab.hardware.emulators._pty import PtyDevice
+from cflab.hardware import protocol as P
+from cflab.hardware.protocol import ErrorCode
 
 __all__ = ["EmulatedBoard", "BoardFaults"]
 

@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from ._io import atomic_write_bytes as _atomic_write_bytes
-from . import __version__
-from .dataset import Dataset, load_dataset
-from .vision.algorithm1 import CatheterNotFoundError
-from .vision.features import FeatureSettings, points_to_vector
+from cflab._io import atomic_write_bytes as _atomic_write_bytes
+from cflab import __version__
+from cflab.dataset import Dataset, load_dataset
+from cflab.vision.algorithm1 import CatheterNotFoundError
+from cflab.vision.features import FeatureSettings, points_to_vector
 
 __all__ = ["FeatureSet", "features_from_dataset", "CACHE_FORMAT"]
 

@@ -12,9 +12,9 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import SensorConfig, StageConfig
-from ..devices import ForceReading, TravelLimitError
-from ..ftsensor import FTCalibration, gauges_to_wrench, quantize_volts, synthetic_mini40_calibration
+from cflab.config import SensorConfig, StageConfig
+from cflab.devices import ForceReading, TravelLimitError
+from cflab.devices.ftsensor import FTCalibration, gauges_to_wrench, quantize_volts, synthetic_mini40_calibration
 
 __all__ = ["SimClock", "TwinStage", "TwinForceSensor", "TwinCamera"]
 
@@ -109,7 +109,7 @@ class TwinForceSensor:
         True wrench on the sensor, in its frame (N, N·m).
     seed : int
     calibration : FTCalibration, optional
-        Defaults to :func:`cflab.ftsensor.synthetic_mini40_calibration`.
+        Defaults to :func:`cflab.devices.ftsensor.synthetic_mini40_calibration`.
     """
 
     def __init__(self, config: SensorConfig, clock: SimClock,

@@ -1,7 +1,7 @@
 """Digital-twin views of calibration targets: chessboards, ChArUco boards and ArUco markers.
 
 Every view is rendered by ray-casting: each camera pixel centre is cast through the lens
-distortion model onto the target plane (:func:`cflab.sim.camera.plane_coordinates`), and the
+distortion model onto the target plane (:func:`cflab.camera.plane_coordinates`), and the
 planar pattern is evaluated at the plane coordinates it hits. Nothing is pasted as a warped
 texture, so straight board edges come out curved exactly as the lens bends them, and a
 calibration recovers the camera's distortion.
@@ -32,7 +32,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from cflab.sim.camera import CameraModel, PlanePose, plane_coordinates
+from cflab.vision.aruco import aruco_dictionary
+
+from cflab.camera import CameraModel, PlanePose, plane_coordinates
 
 __all__ = [
     "PlanarPattern",
@@ -43,33 +45,9 @@ __all__ = [
     "render_chessboard_views",
     "random_board_poses",
     "render_marker_scene",
-    "aruco_dictionary",
 ]
 
 logger = logging.getLogger(__name__)
-
-
-def aruco_dictionary(dictionary: str | int | cv2.aruco.Dictionary = "DICT_4X4_50") -> cv2.aruco.Dictionary:
-    """Return an OpenCV predefined ArUco dictionary.
-
-    Parameters
-    ----------
-    dictionary : str, int or cv2.aruco.Dictionary
-        A name such as ``"DICT_4X4_50"`` / ``"DICT_6X6_250"``, the matching ``cv2.aruco``
-        constant, or a dictionary object (returned unchanged).
-    """
-    if isinstance(dictionary, cv2.aruco.Dictionary):
-        return dictionary
-    if isinstance(dictionary, str):
-        const = getattr(cv2.aruco, dictionary, None)
-        if not dictionary.startswith("DICT_") or not isinstance(const, int):
-            raise ValueError(f"dictionary must name a cv2.aruco predefined dictionary (e.g. 'DICT_4X4_50'), "
-                             f"got {dictionary!r}")
-        dictionary = const
-    if isinstance(dictionary, bool) or not isinstance(dictionary, (int, np.integer)):
-        raise ValueError(f"dictionary must be a name, a cv2.aruco.DICT_* constant or a Dictionary, "
-                         f"got {dictionary!r}")
-    return cv2.aruco.getPredefinedDictionary(int(dictionary))
 
 
 # --------------------------------------------------------------------------------------------

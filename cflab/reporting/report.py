@@ -14,8 +14,8 @@ import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from . import __version__
-from ._io import atomic_write_text
+from cflab import __version__
+from cflab._io import atomic_write_text
 
 __all__ = ["ReportSection", "write_report"]
 

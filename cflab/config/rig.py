@@ -1,0 +1,249 @@
+"""The rig's physical sections: camera placement, catheter, contact, stage, sensor, and the
+:class:`RigConfig` that bundles them (with the optional ``[hardware]`` section of
+:mod:`cflab.config.hardware`).
+
+Every quantity is in SI units with the unit in the field name. Construction validates each field
+(:class:`cflab._validation.Validated`) and raises :class:`cflab.exceptions.ConfigError` (a
+``ValueError``) naming it (``catheter.length_m must be > 0, got -1``).
+
+The twin-specific parts (camera placement, contact face, sensor noise) live beside the physical
+parameters because a real bench has the same quantities.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from cflab._validation import (FINITE, NONNEG, POSITIVE, Flag, InstanceOf, Integer, OneOf, Real,
+                               Text, Validated, Vector, check)
+
+from cflab.camera import CameraModel
+from cflab.config.hardware import HardwareConfig
+
+__all__ = ["CameraConfig", "CatheterConfig", "ContactConfig", "StageConfig", "SensorConfig",
+           "RigConfig", "BACKENDS"]
+
+BACKENDS = ("twin", "hardware")
+
+
+@dataclass(frozen=True)
+class CameraConfig(Validated):
+    """The rig camera: its intrinsics and, for the twin, its placement and read noise.
+
+    Parameters
+    ----------
+    intrinsics : CameraModel
+        Pinhole + Brown–Conrady model (:class:`cflab.camera.CameraModel`, the one intrinsics
+        type); default the thesis's calibration of the Logitech C920 at 640×480 (DIGEST.md,
+        §2.3.2). In a rig file: ``[camera.intrinsics]`` with ``fx_px``, ``fy_px``, ``cx_px``,
+        ``cy_px``, ``dist``, ``width_px``, ``height_px``.
+    distance_m : float
+        Twin only: distance from the camera centre to the bending plane along the optical axis.
+    base_px : tuple of 2 float
+        Twin only: ideal (undistorted) pixel where the clamped base of the shaft appears.
+    noise_std : float
+        Twin only: standard deviation of the sensor's read noise in grey levels.
+
+    Notes
+    -----
+    The twin's default placement (0.168 m, clamp at x = 8 px, the holder's right end just
+    inside the left border) makes the straight shaft span about 250 px and the catheter run
+    from the left border to x ≈ 262 px. That is the span the thesis's chapter-3 feature
+    dimensions imply (skip 5/15/24 → 53/18/11 points → 106/36/22 features; see
+    ``cflab.vision.features``), so full-length twin frames give the thesis's dimensions.
+    """
+
+    _prefix = "camera"
+    _constraints = {
+        "intrinsics": InstanceOf(CameraModel),
+        "distance_m": POSITIVE,
+        "base_px": Vector(2, what="must be (x, y)"),
+        "noise_std": NONNEG,
+    }
+
+    intrinsics: CameraModel = field(default_factory=CameraModel.thesis_c920)
+    distance_m: float = 0.168
+    base_px: tuple[float, float] = (8.0, 330.0)
+    noise_std: float = 2.0
+
+
+@dataclass(frozen=True)
+class CatheterConfig(Validated):
+    """The deflectable distal shaft, modelled as an inextensible elastica.
+
+    Defaults from published 7 Fr measurements (DIGEST.md): flexible length 65 mm, EI 4.3e-4 N·m²
+    at small deflection stiffening to 6.8e-4 N·m² at a 1 rad tip angle, 2.33 mm outer
+    diameter. ``stiffening_m = 0.0312`` reproduces that stiffening: under a lateral tip load
+    that turns the tip by 1 rad, a linear elastica would need EI = 6.8e-4 N·m² to carry the
+    same load (checked in ``tests/test_twin.py``).
+
+    Parameters
+    ----------
+    length_m : float
+        Flexible length from the clamp (third holder) to the tip.
+    ei_Nm2 : float
+        Flexural rigidity at small curvature.
+    stiffening_m : float
+        Curvature stiffening: bending moment ``M = EI·κ·(1 + stiffening_m·|κ|)``. 0 is linear.
+    diameter_m : float
+        Outer diameter (7 Fr = 2.33 mm).
+    """
+
+    _prefix = "catheter"
+    _constraints = {
+        "length_m": Real(0.0, 1.0, lo_open=True),
+        "ei_Nm2": Real(0.0, 1.0, lo_open=True),
+        "stiffening_m": Real(0.0, 1.0),
+        "diameter_m": Real(0.0, 0.05, lo_open=True),
+    }
+
+    length_m: float = 0.065
+    ei_Nm2: float = 4.3e-4
+    stiffening_m: float = 0.0312
+    diameter_m: float = 2.33e-3
+
+
+@dataclass(frozen=True)
+class ContactConfig(Validated):
+    """The force sensor's face pushed against the tip by the stage (twin).
+
+    Parameters
+    ----------
+    face_angle_deg : float
+        Tilt of the face normal from the +y (bending) axis toward −x; 0 pushes purely laterally.
+    mu : float
+        Coulomb friction coefficient between tip and face (the thesis gives none; 0.1, a
+        smooth/wet contact, is also the control surface's — the manipulator twin uses this
+        contact — so the estimator sees the same friction cone in the data set and the loop).
+    gap_m : float
+        Normal gap between the unloaded tip and the face at stage position 0 (0: first contact
+        at the first sample).
+    """
+
+    _prefix = "contact"
+    _constraints = {
+        "face_angle_deg": Real(-80.0, 80.0),
+        "face_centre_offset_m": Real(-1.0, 1.0),
+        "mu": Real(0.0, 10.0),
+        "gap_m": Real(0.0, 1.0),
+    }
+
+    face_angle_deg: float = 55.0
+    mu: float = 0.1
+    gap_m: float = 0.0
+    face_centre_offset_m: float = -0.010
+
+
+@dataclass(frozen=True)
+class StageConfig(Validated):
+    """Stepper-driven linear stage (17HS4401 on a TB6600-class driver, lead screw).
+
+    Parameters
+    ----------
+    microsteps_per_rev : int
+        Driver setting; the thesis uses 1600.
+    lead_m : float
+        Lead-screw travel per revolution (the thesis does not give it; 10 mm makes the
+        thesis's 2000 × 3 micro-steps a 37.5 mm sweep that reaches about 0.38 N, above the
+        control experiments' 0.3 N top level, so the estimator never extrapolates there).
+    microsteps_per_sample : int
+        Micro-steps commanded per acquisition sample (the thesis: 3).
+    min_m, max_m : float
+        Travel limits; a move that would leave them is refused.
+    step_rate_hz : float
+        Pulse rate used for moves (sets how long a move takes).
+    settle_s : float
+        Delay after the last pulse before the acknowledge.
+    """
+
+    _prefix = "stage"
+    _constraints = {
+        "microsteps_per_rev": Integer(1),
+        "lead_m": Real(0.0, 1.0, lo_open=True),
+        "microsteps_per_sample": Integer(1),
+        "min_m": Real(-10.0, 10.0),
+        "max_m": Real(-10.0, 10.0),
+        "step_rate_hz": Real(0.0, 1e6, lo_open=True),
+        "settle_s": Real(0.0, 3600.0),
+    }
+
+    microsteps_per_rev: int = 1600
+    lead_m: float = 0.010
+    microsteps_per_sample: int = 3
+    min_m: float = -0.005
+    max_m: float = 0.040
+    step_rate_hz: float = 800.0
+    settle_s: float = 0.05
+
+
+    @property
+    def step_m(self) -> float:
+        """Travel of one micro-step in metres."""
+        return self.lead_m / self.microsteps_per_rev
+
+    def _check_relations(self) -> None:
+        check(self.max_m > self.min_m, "stage.max_m", f"must exceed stage.min_m={self.min_m}",
+              self.max_m)
+
+
+@dataclass(frozen=True)
+class SensorConfig(Validated):
+    """Six-axis force/torque sensor read through a 16-bit DAQ (ATI Mini40-like).
+
+    Parameters
+    ----------
+    adc_bits : int
+        DAQ resolution.
+    adc_range_V : float
+        Symmetric input range (±V).
+    gauge_noise_V : float
+        Twin: white noise on each gauge voltage (sets a Fx/Fy noise of a few mN).
+    drift_V : float
+        Twin: amplitude of the slow bias drift on each gauge voltage.
+    drift_period_s : float
+        Twin: time scale of the drift.
+    samples_per_read : int
+        Readings averaged per ``read()``.
+    """
+
+    _prefix = "sensor"
+    _constraints = {
+        "adc_bits": Integer(8, 24),
+        "adc_range_V": POSITIVE,
+        "gauge_noise_V": NONNEG,
+        "drift_V": NONNEG,
+        "drift_period_s": POSITIVE,
+        "samples_per_read": Integer(1),
+    }
+
+    adc_bits: int = 16
+    adc_range_V: float = 10.0
+    gauge_noise_V: float = 0.0015
+    drift_V: float = 0.001
+    drift_period_s: float = 900.0
+    samples_per_read: int = 4
+
+
+@dataclass(frozen=True)
+class RigConfig(Validated):
+    """The whole bench: which backend, and each device's configuration."""
+
+    _prefix = "rig"
+    _constraints = {
+        "backend": OneOf(*BACKENDS),
+        "camera": InstanceOf(CameraConfig),
+        "catheter": InstanceOf(CatheterConfig),
+        "contact": InstanceOf(ContactConfig),
+        "stage": InstanceOf(StageConfig),
+        "sensor": InstanceOf(SensorConfig),
+        "hardware": InstanceOf(HardwareConfig, optional=True),
+    }
+
+    backend: str = "twin"
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    catheter: CatheterConfig = field(default_factory=CatheterConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    stage: StageConfig = field(default_factory=StageConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    hardware: HardwareConfig | None = None

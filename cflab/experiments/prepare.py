@@ -1,0 +1,87 @@
+"""Make what a notebook needs when it is missing: a data set, a trained chapter-4 estimator.
+
+* :func:`ensure_dataset` — load a data set, acquiring or completing it first (on the twin, or
+  on a bench rig file);
+* :func:`load_or_train_estimator` — load the estimator notebook 05 saved, or train one through
+  :func:`cflab.models.workflow.train_estimator` (chapter-4 configuration ``CH4_ESTIMATOR``:
+  Algorithm 1 skip 10, one hidden layer, MSE, EarlyStopping) on ``data_dir/uniplanar``,
+  acquiring that data set on the twin first if it is missing (quick: the
+  :data:`~cflab.acquisition.QUICK_ESTIMATOR_PLAN`).
+
+Lets every notebook rerun on its own.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from cflab.acquisition import (FULL_TRAVEL_MICROSTEPS, QUICK_ESTIMATOR_PLAN, AcquisitionPlan,
+                               acquire)
+from cflab.dataset import load_dataset
+from cflab.models.estimator import ForceEstimator
+from cflab.models.workflow import train_estimator
+from cflab.rigs import open_rig
+
+__all__ = ["ensure_dataset", "load_or_train_estimator"]
+
+log = logging.getLogger(__name__)
+
+
+def ensure_dataset(path: str | Path, n_samples: int = 2000, *, seed: int = 0,
+                   backend: str = "twin", rig_file: str | Path | None = None,
+                   travel_microsteps: int = FULL_TRAVEL_MICROSTEPS, cycles: int = 0,
+                   progress: bool = False):
+    """Load the data set at ``path``, acquiring or completing it first when needed.
+
+    The plan spreads ``travel_microsteps`` over ``n_samples`` (3 per sample for the thesis's
+    2000), so a quick run covers the same deflection range with fewer samples. A folder
+    holding a different configuration (other size, seed or rig) is replaced. Lets every
+    notebook rerun on its own.
+
+    Returns
+    -------
+    cflab.dataset.Dataset
+    """
+    plan = AcquisitionPlan(n_samples=n_samples,
+                           microsteps_per_sample=max(1, travel_microsteps // n_samples),
+                           cycles=cycles)
+    with open_rig(rig_file, backend=backend, seed=seed) as rig:
+        acquire(rig, path, plan, seed=seed, resume=True, overwrite=True, progress=progress)
+    return load_dataset(path)
+
+
+def load_or_train_estimator(data_dir: str | Path = "data", name: str = "estimator_ch4", *,
+                            quick: bool = False, seed: int = 0, epochs: int | None = None,
+                            progress: bool = False) -> ForceEstimator:
+    """Return a :class:`cflab.models.estimator.ForceEstimator` (loaded or freshly trained).
+
+    Parameters
+    ----------
+    data_dir : path
+        Holds ``<name>/`` (the estimator folder) and ``uniplanar/`` (the data set).
+    name : str
+        Estimator folder name (notebook 05 writes ``estimator_ch4``).
+    quick : bool
+        Small data set and few epochs when something must be made.
+    seed : int
+    epochs : int, optional
+        Training epochs (default 60, quick 40; EarlyStopping ends sooner).
+    """
+    data_dir = Path(data_dir)
+    folder = data_dir / name
+    if folder.is_dir():
+        log.info("loading estimator %s", folder)
+        return ForceEstimator.load(folder)
+    ds_path = data_dir / "uniplanar"
+    if not (ds_path / "forces.csv").exists():
+        plan = QUICK_ESTIMATOR_PLAN if quick else AcquisitionPlan()
+        log.info("acquiring the twin data set %s (%d samples)", ds_path, plan.n_samples)
+        with open_rig(seed=seed) as rig:
+            acquire(rig, ds_path, plan, seed=seed, progress=progress)
+    ep = epochs or (40 if quick else 60)
+    log.info("training %s through cflab.models.workflow.train_estimator", folder)
+    out = train_estimator(ds_path, seed=seed, epochs=ep, cache_dir=data_dir / "processed",
+                          progress=progress)
+    out.estimator.save(folder)
+    return out.estimator
