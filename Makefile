@@ -12,11 +12,12 @@ export MPLBACKEND := Agg
 # Debian packages the firmware tests need (compile the sketch, run it in simavr).
 APT_PACKAGES := gcc-avr avr-libc arduino-core-avr arduino-mk libsimavr-dev
 
-.PHONY: all venv firmware-deps test reproduce bench clean distclean help
+.PHONY: all venv firmware-deps lint test reproduce bench clean distclean help
 
 help:
 	@echo "make reproduce  - run every notebook on the digital twin, figures + figures/REPORT.md"
-	@echo "make test       - unit tests + every notebook in quick mode"
+	@echo "make test       - ruff + import-linter, unit tests + doctests + every notebook in quick mode"
+	@echo "make lint       - ruff (style) and import-linter (architecture layers) only"
 	@echo "make bench      - benchmarks (medians, side by side)"
 	@echo "make clean      - remove executed notebooks and generated figures/data"
 
@@ -45,7 +46,13 @@ firmware-deps:
 	  echo "firmware tools missing: run 'sudo apt-get install -y $(APT_PACKAGES)' (firmware tests will skip)"; \
 	fi
 
-test: $(STAMP) firmware-deps
+# The style gate (ruff: lint + import order, line length 100) and the architecture gate
+# (import-linter: the layers and forbidden imports in pyproject.toml) run before the tests.
+lint: $(STAMP)
+	$(VENV)/bin/ruff check cflab tests benchmarks tools
+	$(VENV)/bin/lint-imports
+
+test: $(STAMP) firmware-deps lint
 	$(PY) -m pytest
 
 reproduce: $(STAMP)

@@ -11,9 +11,8 @@ import tempfile
 from pathlib import Path
 
 from benchmarks.common import Result, measure
-from cflab.config import StageConfig
+from cflab.config import SerialPortConfig, StageConfig
 from cflab.hardware.emulators.uno import EmulatedBoard
-from cflab.config import SerialPortConfig
 from cflab.hardware.serial_link import SerialLink
 
 

@@ -19,8 +19,8 @@ from cflab.config import config_to_dict
 from cflab.dataset import DatasetWriter, load_dataset
 from cflab.devices import ResumePoint, Rig
 
-__all__ = ["AcquisitionPlan", "AcquisitionResult", "acquire", "QUICK_SAMPLES", "QUICK_ESTIMATOR_PLAN",
-           "FULL_TRAVEL_MICROSTEPS"]
+__all__ = ["AcquisitionPlan", "AcquisitionResult", "acquire", "QUICK_SAMPLES",
+           "QUICK_ESTIMATOR_PLAN", "FULL_TRAVEL_MICROSTEPS"]
 
 #: Samples of the notebooks' quick mode (the tests): the same travel, coarser.
 QUICK_SAMPLES = 120
@@ -109,7 +109,8 @@ class AcquisitionResult:
 
 
 def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, seed: int = 0,
-            resume: bool = False, overwrite: bool = False, progress: bool = True) -> AcquisitionResult:
+            resume: bool = False, overwrite: bool = False,
+            progress: bool = True) -> AcquisitionResult:
     """Run the acquisition protocol on ``rig`` and store a data set in ``out``.
 
     Parameters
@@ -131,6 +132,14 @@ def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, s
     Returns
     -------
     AcquisitionResult
+
+    Examples
+    --------
+    >>> from cflab import AcquisitionPlan, acquire, load_dataset, open_rig
+    >>> with open_rig(seed=0) as rig:
+    ...     result = acquire(rig, "demo_set", AcquisitionPlan(n_samples=3), progress=False)
+    >>> result.n_samples, len(load_dataset("demo_set"))
+    (3, 3)
     """
     from tqdm.auto import tqdm
 
@@ -187,7 +196,8 @@ def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, s
         writer.close()
     wall = time.perf_counter() - t0
     log.info("acquired %d new samples into %s in %.1f s", plan.n_samples - done, out, wall)
-    return AcquisitionResult(Path(out), plan.n_samples, plan.n_samples - done, wall, int(seed), plan)
+    return AcquisitionResult(Path(out), plan.n_samples, plan.n_samples - done, wall, int(seed),
+                             plan)
 
 
 #: The twin data set the control notebooks train their estimator on in quick mode: 400 samples

@@ -78,6 +78,16 @@ class CameraModel(Validated):
         coordinates).
     width_px, height_px : int
         Image size in pixels.
+
+    Examples
+    --------
+    >>> from cflab.camera import CameraModel
+    >>> cam = CameraModel.thesis_c920()              # the thesis's C920 calibration (quoted)
+    >>> cam.fx_px, cam.image_size
+    (645.0, (640, 480))
+    >>> uv = cam.project([[0.0, 0.0, 0.2]])          # a point on the optical axis, 0.2 m away
+    >>> [round(float(v), 6) for v in uv[0]]
+    [330.0, 225.0]
     """
 
     fx_px: float = 645.0

@@ -156,6 +156,15 @@ def load_dataset(path: str | Path, *, check_images: bool = True) -> Dataset:
     DatasetError
         Missing folder or ``forces.csv``, missing columns, non-numeric or NaN forces, duplicate
         or missing indices, missing/unreadable images, mixed image sizes — naming rows and files.
+
+    Examples
+    --------
+    >>> from cflab import AcquisitionPlan, acquire, load_dataset, open_rig
+    >>> with open_rig(seed=1) as rig:
+    ...     _ = acquire(rig, "tiny", AcquisitionPlan(n_samples=2), seed=1, progress=False)
+    >>> ds = load_dataset("tiny")
+    >>> len(ds), ds.forces_N.shape
+    (2, (2, 2))
     """
     import pandas as pd
 

@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from cflab._io import atomic_write_bytes as _atomic_write_bytes
 from cflab import __version__
+from cflab._io import atomic_write_bytes as _atomic_write_bytes
 from cflab.dataset import Dataset, load_dataset
 from cflab.vision.algorithm1 import CatheterNotFoundError
 from cflab.vision.features import FeatureSettings, points_to_vector

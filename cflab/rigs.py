@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-
 from typing import Any
 
 from cflab.config import RigConfig, load_config
@@ -46,6 +45,18 @@ def open_rig(config: RigConfig | str | Path | None = None, *, backend: str | Non
         Bad backend, or a rig file with a wrong or missing field (file and field named).
     cflab.devices.DeviceError
         A bench part cannot be opened (the message names it).
+
+    Examples
+    --------
+    >>> from cflab import open_rig
+    >>> with open_rig(seed=0) as rig:                 # the digital twin (default backend)
+    ...     rig.stage.move_steps(300)
+    ...     reading = rig.sensor.read()
+    ...     truth = rig.ground_truth()                # twin only: the true force
+    >>> rig.backend, rig.stage.position_steps
+    ('twin', 300)
+    >>> round(truth["fy_true_N"], 2) > 0
+    True
     """
     if config is None:
         config = RigConfig()

@@ -70,7 +70,7 @@ def test_malformed_files_raise_named_errors(tmp_path, mutate, match):
 
 def test_wrong_channel_count_in_a_row(tmp_path):
     lines = GOOD.splitlines()
-    i = next(k for k, l in enumerate(lines) if '<UserAxis Name="Fy"' in l)
+    i = next(k for k, line in enumerate(lines) if '<UserAxis Name="Fy"' in line)
     a = lines[i].index('values="') + len('values="')
     lines[i] = lines[i][:a] + lines[i][a:].split(" ", 1)[1]  # drop the first value: 5 gauges
     p = _write(tmp_path, "\n".join(lines))
@@ -82,9 +82,9 @@ def test_missing_file_and_singular_matrix(tmp_path):
     with pytest.raises(ATICalibrationError, match=r"nope\.cal: cannot read"):
         load_ati_calibration(tmp_path / "nope.cal")
     lines = GOOD.splitlines()
-    fx = next(l for l in lines if '<UserAxis Name="Fx"' in l)
+    fx = next(line for line in lines if '<UserAxis Name="Fx"' in line)
     vals = fx.split('values="')[1].split('"')[0]
-    text = "\n".join(l if '<UserAxis Name="Fy"' not in l else l.split('values="')[0] + f'values="{vals}" max="20"/>'
-                     for l in lines)
+    text = "\n".join(line if '<UserAxis Name="Fy"' not in line else line.split('values="')[0] + f'values="{vals}" max="20"/>'
+                     for line in lines)
     with pytest.raises(ATICalibrationError, match=r"Calibration/UserAxis.*singular"):
         load_ati_calibration(_write(tmp_path, text))

@@ -8,11 +8,26 @@ import dataclasses
 import pytest
 
 from cflab.acquisition import AcquisitionPlan, acquire
-from cflab.config import (HardwareConfig, PinsConfig, RigConfig, ServoConfig, load_config,
-                          save_config)
+from cflab.config import (
+    HardwareConfig,
+    PinsConfig,
+    RigConfig,
+    ServoConfig,
+    load_config,
+    save_config,
+)
 from cflab.dataset import load_dataset
-from cflab.devices import Camera, Clock, ForceSensor, Heartbeat, InsertionMotor, LinkLostError, Stage
-from cflab.devices import Rig, WallClock
+from cflab.devices import (
+    Camera,
+    Clock,
+    ForceSensor,
+    Heartbeat,
+    InsertionMotor,
+    LinkLostError,
+    Rig,
+    Stage,
+    WallClock,
+)
 from cflab.hardware.emulators.virtual_bench import virtual_bench
 from cflab.hardware.serial_link import SerialStage
 from cflab.rigs import open_rig
@@ -56,9 +71,12 @@ def test_twin_config_dict_is_unchanged_by_the_optional_hardware_section(tmp_path
      r"bench\.toml: rig\.hardware: missing required field\(s\) rig\.hardware\.serial"),
     (lambda s: s.replace('calibration_file = "ati_FT99999.cal"\n', ''),
      r"missing required field\(s\) rig\.hardware\.daq\.calibration_file"),
-    (lambda s: s.replace('rate_hz = 1000.0', 'rate_hz = -5.0'), r"hardware\.daq\.rate_hz must be > 0"),
-    (lambda s: s.replace('"ai4", "ai5"]', '"ai4"]'), r"rig\.hardware\.daq\.channels must hold 6 values, got 5"),
-    (lambda s: s.replace('knob = { id = 2', 'knob = { id = 1'), r"hardware\.servos\.knob\.id must differ"),
+    (lambda s: s.replace('rate_hz = 1000.0', 'rate_hz = -5.0'),
+     r"hardware\.daq\.rate_hz must be > 0"),
+    (lambda s: s.replace('"ai4", "ai5"]', '"ai4"]'),
+     r"rig\.hardware\.daq\.channels must hold 6 values, got 5"),
+    (lambda s: s.replace('knob = { id = 2', 'knob = { id = 1'),
+     r"hardware\.servos\.knob\.id must differ"),
     (lambda s: s + '\n[hardware.pins]\nstage_step = 7\n', r"hardware\.pins\.stage_step must be D2"),
     (lambda s: s.replace('min_rad = -1.5, max_rad = 1.5', 'min_rad = -4.0, max_rad = 1.5'),
      r"roll: servo\.min_rad lies below tick 0"),
@@ -96,7 +114,8 @@ def test_open_rig_hardware_on_the_virtual_bench(vbench):
         assert isinstance(rig, Rig) and rig.backend == "hardware" and rig.twin is None
         assert isinstance(rig.stage, SerialStage) and isinstance(rig.clock, WallClock)
         for obj, proto in ((rig.camera, Camera), (rig.sensor, ForceSensor), (rig.stage, Stage),
-                           (rig.clock, Clock), (rig.motor, InsertionMotor), (rig.heartbeat, Heartbeat)):
+                           (rig.clock, Clock), (rig.motor, InsertionMotor),
+                           (rig.heartbeat, Heartbeat)):
             assert isinstance(obj, proto)
         assert set(rig.servos) == {"roll", "knob"}
         assert rig.link.hello[0] == 1 and rig.ati.serial == "FT-VIRTUAL"

@@ -6,9 +6,15 @@ import cv2
 import numpy as np
 import pytest
 
-from cflab.sim.targets import (ChessboardSpec, CharucoSpec, PlanarPattern, random_board_poses,
-                              render_marker_scene, render_pattern)
 from cflab.camera import CameraModel, PlanePose
+from cflab.sim.targets import (
+    CharucoSpec,
+    ChessboardSpec,
+    PlanarPattern,
+    random_board_poses,
+    render_marker_scene,
+    render_pattern,
+)
 from cflab.vision.calibration import detect_chessboard
 
 CAM = CameraModel.thesis_c920()

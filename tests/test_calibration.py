@@ -9,12 +9,18 @@ import cv2
 import numpy as np
 import pytest
 
-from cflab.sim.targets import ChessboardSpec, render_chessboard_views
 from cflab.camera import CameraModel
-from cflab.vision.calibration import (CalibrationError, CameraCalibration, calibrate_chessboard,
-                                      undistort, undistort_points)
+from cflab.sim.targets import ChessboardSpec, render_chessboard_views
+from cflab.vision.calibration import (
+    CalibrationError,
+    CameraCalibration,
+    calibrate_chessboard,
+    undistort,
+    undistort_points,
+)
 
-REAL_LEFT = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-calibration" / "chessboard_opencv_left"
+REAL_LEFT = (Path(__file__).resolve().parents[2] / "shared" / "data" / "real-calibration"
+             / "chessboard_opencv_left")
 TRUE = CameraModel.thesis_c920()
 
 
@@ -55,7 +61,8 @@ def test_twin_undistortion_map_matches_truth(twin_calibration):
     assert err.max() < 0.3, f"max undistortion error {err.max():.3f} px"
     # The same through the CameraModel conversion.
     model = twin_calibration.to_camera_model()
-    ideal_model = model.pixels_to_normalized(uv) * (model.fx_px, model.fy_px) + (model.cx_px, model.cy_px)
+    ideal_model = (model.pixels_to_normalized(uv) * (model.fx_px, model.fy_px)
+                   + (model.cx_px, model.cy_px))
     assert np.abs(ideal_model - ideal_ours).max() < 1e-3
 
 
@@ -114,21 +121,24 @@ def test_no_corners_anywhere():
 
 def test_one_usable_view(twin_views):
     blank = np.full((480, 640), 128, np.uint8)
-    with pytest.raises(CalibrationError, match=r"too few views.*1 usable view.*image\[0\].*image\[1\]: 9x6 chessboard not found"):
+    with pytest.raises(CalibrationError, match=r"too few views.*1 usable view.*image\[0\]"
+                                               r".*image\[1\]: 9x6 chessboard not found"):
         calibrate_chessboard([twin_views[0], blank, blank], (9, 6), 0.025)
 
 
 def test_mixed_sizes(tmp_path, twin_views):
     small = tmp_path / "small.png"
     cv2.imwrite(str(small), cv2.resize(twin_views[1], (320, 240)))
-    with pytest.raises(CalibrationError, match=r"different sizes.*640x480: image\[0\].*320x240: .*small.png"):
+    with pytest.raises(CalibrationError,
+                       match=r"different sizes.*640x480: image\[0\].*320x240: .*small.png"):
         calibrate_chessboard([twin_views[0], small], (9, 6), 0.025)
 
 
 def test_unreadable_file(tmp_path, twin_views):
     junk = tmp_path / "junk.jpg"
     junk.write_bytes(b"not a jpeg")
-    with pytest.raises(CalibrationError, match=r"junk.jpg \(not a readable image\).*nope.png \(not found\)"):
+    with pytest.raises(CalibrationError,
+                       match=r"junk.jpg \(not a readable image\).*nope.png \(not found\)"):
         calibrate_chessboard([twin_views[0], junk, tmp_path / "nope.png"], (9, 6), 0.025)
 
 
@@ -140,9 +150,11 @@ def test_real_opencv_left_photographs():
     assert c.n_views == 13 and not c.rejected_views
     assert np.isfinite(c.rms_error_px) and c.rms_error_px < 0.25
     assert 520 < c.fx_px < 545 and 520 < c.fy_px < 545
-    # The OpenCV tutorial's fixed 11x11 half-window: left02 is pulled, and the outlier rule drops it.
+    # The OpenCV tutorial's fixed 11x11 half-window: left02 is pulled, and the outlier rule drops
+    # it.
     c11 = calibrate_chessboard(files, (9, 6), 1.0, fixed_half_window_px=11)
     assert [Path(n).name for n, _ in c11.rejected_views] == ["left02.jpg"]
     assert "outlier" in c11.rejected_views[0][1]
-    c11_all = calibrate_chessboard(files, (9, 6), 1.0, fixed_half_window_px=11, reject_outliers=False)
+    c11_all = calibrate_chessboard(files, (9, 6), 1.0, fixed_half_window_px=11,
+                                   reject_outliers=False)
     assert c11_all.rms_error_px == pytest.approx(0.4087, abs=0.01)  # SOURCE.md reference figure

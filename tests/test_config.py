@@ -5,8 +5,16 @@ from __future__ import annotations
 import pytest
 
 from cflab.camera import CameraModel
-from cflab.config import (CameraConfig, CatheterConfig, ContactConfig, RigConfig, SensorConfig,
-                          StageConfig, load_config, save_config)
+from cflab.config import (
+    CameraConfig,
+    CatheterConfig,
+    ContactConfig,
+    RigConfig,
+    SensorConfig,
+    StageConfig,
+    load_config,
+    save_config,
+)
 
 
 @pytest.mark.parametrize("suffix", [".toml", ".json"])

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from cflab.control import PDConfig, PDForceController, sine_reference, step_reference
-from cflab.experiments.force_control import run_name
 from cflab.control.performance import rms_error, step_metrics
+from cflab.experiments.force_control import run_name
 
 
 def test_pd_config_validation():

@@ -19,9 +19,8 @@ CFG = DaqConfig(calibration_file="x.cal", samples_per_read=5)
 
 def test_stand_in_matches_the_real_nidaqmx_signatures():
     nidaqmx = pytest.importorskip("nidaqmx")
-    from nidaqmx.task import Task
+    from nidaqmx.task import Task, Timing
     from nidaqmx.task.collections import AIChannelCollection
-    from nidaqmx.task import Timing
 
     def names(f):
         return [p for p in inspect.signature(f).parameters][:4]

@@ -40,7 +40,7 @@ def test_hand_made_folder_loads(tmp_path):
 
 def test_rows_sorted_by_index(tmp_path):
     root = _make(tmp_path)
-    _rewrite(root, lambda l: [l[0]] + l[1:][::-1])
+    _rewrite(root, lambda rows: [rows[0]] + rows[1:][::-1])
     ds = load_dataset(root)
     assert ds.table["index"].tolist() == [0, 1, 2, 3, 4]
 
@@ -55,7 +55,7 @@ def test_missing_folder_and_csv(tmp_path):
 
 def test_missing_column(tmp_path):
     root = _make(tmp_path)
-    _rewrite(root, lambda l: [x.rsplit(",", 1)[0] for x in l])
+    _rewrite(root, lambda rows: [x.rsplit(",", 1)[0] for x in rows])
     with pytest.raises(DatasetError, match=r"missing column\(s\) \['fy_N'\]"):
         load_dataset(root)
 
@@ -76,21 +76,21 @@ def test_unreadable_image_named(tmp_path):
 
 def test_duplicate_index_named(tmp_path):
     root = _make(tmp_path)
-    _rewrite(root, lambda l: l[:3] + [l[2]] + l[3:])
+    _rewrite(root, lambda rows: rows[:3] + [rows[2]] + rows[3:])
     with pytest.raises(DatasetError, match=r"duplicate index value\(s\) \[1\]"):
         load_dataset(root)
 
 
 def test_missing_index_named(tmp_path):
     root = _make(tmp_path)
-    _rewrite(root, lambda l: l[:3] + l[4:])
+    _rewrite(root, lambda rows: rows[:3] + rows[4:])
     with pytest.raises(DatasetError, match=r"missing index value\(s\) \[2\]"):
         load_dataset(root)
 
 
 def test_nan_force_named(tmp_path):
     root = _make(tmp_path)
-    _rewrite(root, lambda l: l[:4] + [l[4].rsplit(",", 1)[0] + ",nan"] + l[5:])
+    _rewrite(root, lambda rows: rows[:4] + [rows[4].rsplit(",", 1)[0] + ",nan"] + rows[5:])
     with pytest.raises(DatasetError, match=r"fy_N at index \[3\]"):
         load_dataset(root)
 

@@ -1,4 +1,5 @@
-"""XL430-W250 driver through the real dynamixel_sdk against an emulated Protocol 2.0 bus on a pty."""
+"""XL430-W250 driver through the real dynamixel_sdk against an emulated Protocol 2.0 bus on a
+pty."""
 
 from __future__ import annotations
 
@@ -8,7 +9,13 @@ import random
 import pytest
 
 from cflab.config import ServoConfig, ServosConfig
-from cflab.hardware.dynamixel import DynamixelBus, DynamixelServo, ServoError, ServoLimitError, open_servos
+from cflab.hardware.dynamixel import (
+    DynamixelBus,
+    DynamixelServo,
+    ServoError,
+    ServoLimitError,
+    open_servos,
+)
 from cflab.hardware.emulators.dynamixel_bus import EmulatedDynamixel, _stuff, _unstuff, dxl_crc16
 
 sdk = pytest.importorskip("dynamixel_sdk")
@@ -17,7 +24,8 @@ sdk = pytest.importorskip("dynamixel_sdk")
 @pytest.fixture
 def bus():
     emu = EmulatedDynamixel(ids=(1, 2), speed_ticks_s=20000.0)
-    b, servos = open_servos(ServosConfig(port=emu.port, roll=ServoConfig(id=1, min_rad=-1.0, max_rad=1.0),
+    b, servos = open_servos(ServosConfig(port=emu.port,
+                                         roll=ServoConfig(id=1, min_rad=-1.0, max_rad=1.0),
                                          knob=ServoConfig(id=2, min_rad=-0.5, max_rad=0.8)))
     yield emu, b, servos
     b.close()
@@ -43,7 +51,8 @@ def test_configure_writes_limits_and_mode(bus):
     emu, _, servos = bus
     assert emu.value(1, 11, 1) == 3  # position control
     lo, hi = emu.value(1, 52, 4), emu.value(1, 48, 4)
-    assert lo == math.ceil(2048 - 1.0 / (2 * math.pi / 4096)) and hi == math.floor(2048 + 1.0 / (2 * math.pi / 4096))
+    assert (lo == math.ceil(2048 - 1.0 / (2 * math.pi / 4096))
+            and hi == math.floor(2048 + 1.0 / (2 * math.pi / 4096)))
     assert emu.value(2, 48, 4) == math.floor(2048 + 0.8 * 4096 / (2 * math.pi))
     assert not servos["roll"].torque_enabled
 
@@ -67,7 +76,8 @@ def test_torque_goal_and_present_position_in_radians(bus):
 def test_goals_outside_the_limits_are_refused_before_sending(bus):
     emu, _, servos = bus
     n = len(emu.packets)
-    with pytest.raises(ServoLimitError, match=r"servo 'knob' \(id 2\): goal 0\.9 rad is outside the limits"):
+    with pytest.raises(ServoLimitError,
+                       match=r"servo 'knob' \(id 2\): goal 0\.9 rad is outside the limits"):
         servos["knob"].set_goal_rad(0.9)
     with pytest.raises(ServoLimitError):
         servos["roll"].set_goal_rad(float("nan"))
@@ -83,7 +93,8 @@ def test_servo_refuses_a_goal_outside_its_registers(bus):
 def test_hardware_error_bit_gives_a_named_servo_error(bus):
     emu, _, servos = bus
     emu.faults(1).hardware_error = 0x24  # overheating + overload
-    with pytest.raises(ServoError, match=r"servo 'roll' \(id 1\) on .*hardware error: overheating, overload") as exc:
+    with pytest.raises(ServoError, match=r"servo 'roll' \(id 1\) on "
+                                         r".*hardware error: overheating, overload") as exc:
         servos["roll"].position_rad
     assert exc.value.error & 0x80 and exc.value.hardware_error == 0x24 and exc.value.dxl_id == 1
     servos["knob"].position_rad  # the other servo is fine
@@ -93,7 +104,8 @@ def test_result_error_gives_a_named_servo_error(bus):
     emu, _, servos = bus
     f = emu.faults(2)
     f.result_error, f.result_error_count = 1, 1  # ERRNUM_RESULT_FAIL once
-    with pytest.raises(ServoError, match=r"servo 'knob' \(id 2\).*write 1 to address 64.*Failed to process") as exc:
+    with pytest.raises(ServoError, match=r"servo 'knob' \(id 2\).*write 1 to address 64"
+                                         r".*Failed to process") as exc:
         servos["knob"].torque_on()
     assert exc.value.error == 1
     servos["knob"].torque_on()  # next attempt works

@@ -9,12 +9,11 @@ import time
 
 import pytest
 
-from cflab.config import StageConfig
+from cflab.config import SerialPortConfig, StageConfig
 from cflab.devices import DeviceError, LinkLostError
 from cflab.hardware import protocol as P
 from cflab.hardware.emulators.uno import EmulatedBoard
 from cflab.hardware.protocol import ErrorCode
-from cflab.config import SerialPortConfig
 from cflab.hardware.serial_link import SerialLink
 from tests.firmware.fuzzcases import ModelState, make_case
 

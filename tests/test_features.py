@@ -9,8 +9,13 @@ from cflab.acquisition import AcquisitionPlan, acquire
 from cflab.dataset import load_dataset
 from cflab.rigs import open_rig
 from cflab.sim.render import RenderExtras
-from cflab.vision import (CatheterNotFoundError, FeatureSettings, algorithm1_points,
-                          algorithm1_points_fast, thesis_dimension)
+from cflab.vision import (
+    CatheterNotFoundError,
+    FeatureSettings,
+    algorithm1_points,
+    algorithm1_points_fast,
+    thesis_dimension,
+)
 from cflab.vision.features import points_for_span, points_to_vector
 
 SKIPS = (5, 10, 15, 24)

@@ -8,11 +8,11 @@ import cv2
 import numpy as np
 import pytest
 
+from cflab.camera import CameraModel
 from cflab.config import CameraDeviceConfig
 from cflab.devices import Camera
 from cflab.hardware import capture as hwcam
 from cflab.hardware.capture import CameraError, ImageFolderCamera, OpenCVCamera, open_camera
-from cflab.camera import CameraModel
 
 
 def _frames(n, w=640, h=480):

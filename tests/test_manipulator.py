@@ -7,8 +7,12 @@ import numpy as np
 import pytest
 
 from cflab.devices import Camera, Clock, Heartbeat, InsertionMotor, LinkLostError
-from cflab.sim.manipulator import (ManipulatorConfig, ManipulatorTwin, heartbeat_waveform,
-                                   open_manipulator_twin)
+from cflab.sim.manipulator import (
+    ManipulatorConfig,
+    ManipulatorTwin,
+    heartbeat_waveform,
+    open_manipulator_twin,
+)
 
 
 def fast(**kw):

@@ -14,8 +14,15 @@ from sklearn.model_selection import GridSearchCV
 from sklearn.multioutput import MultiOutputRegressor
 from sklearn.svm import LinearSVR
 
-from cflab.models import (CH4_ESTIMATOR, TABLE_3_1, DenseForceRegressor, force_metrics,
-                          get_config, make_pipeline, make_split)
+from cflab.models import (
+    CH4_ESTIMATOR,
+    TABLE_3_1,
+    DenseForceRegressor,
+    force_metrics,
+    get_config,
+    make_scaled_model,
+    make_split,
+)
 from cflab.models.regressors import build_network
 
 N = 150
@@ -84,7 +91,7 @@ def test_sklearn_api_pipeline_and_gridsearch():
     assert clone(est).get_params()["layers"] == (16, 2)
     assert est.fit(X, y) is est and est.n_features_in_ == 12 and "loss" in est.history_
     assert est.predict(X).shape == (200, 2)
-    pipe = make_pipeline(get_config(2), epochs=2)
+    pipe = make_scaled_model(get_config(2), epochs=2)
     assert pipe.fit(X, y).predict(X[:5]).shape == (5, 2)
     gs = GridSearchCV(DenseForceRegressor(layers=(8, 2), epochs=2), {"learning_rate": [1e-3, 1e-2]},
                       cv=2, scoring="neg_mean_absolute_error")
@@ -102,7 +109,7 @@ def test_numpy_forward_equals_keras(bn):
 
 
 def test_svr_is_one_linear_svr_per_axis():
-    model = make_pipeline(get_config(9)).named_steps["model"]
+    model = make_scaled_model(get_config(9)).named_steps["model"]
     assert isinstance(model, MultiOutputRegressor) and isinstance(model.estimator, LinearSVR)
     assert model.estimator.tol == 1e-3
     X, y = _toy()

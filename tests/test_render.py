@@ -96,9 +96,11 @@ def test_shaft_dark_along_centreline_and_background_bright(renderer, cl_fn):
     dark_v, dark_u = np.nonzero(img < 100)
     dense = np.array([np.interp(np.linspace(0, 1, 2000), np.linspace(0, 1, len(px)), px[:, i])
                       for i in range(2)]).T
-    d2 = ((dark_u[:, None] - dense[None, :, 0]) ** 2 + (dark_v[:, None] - dense[None, :, 1]) ** 2).min(axis=1)
+    d2 = ((dark_u[:, None] - dense[None, :, 0]) ** 2
+          + (dark_v[:, None] - dense[None, :, 1]) ** 2).min(axis=1)
     radius_px = 2.33e-3 / 2 * 645 / 0.152
-    in_sheath = (dark_u <= px[0, 0] + 1) & (np.abs(dark_v - px[0, 1]) <= 3.0e-3 / 2 * 643 / 0.152 + 2)
+    in_sheath = ((dark_u <= px[0, 0] + 1)
+                 & (np.abs(dark_v - px[0, 1]) <= 3.0e-3 / 2 * 643 / 0.152 + 2))
     assert np.all((np.sqrt(d2) <= radius_px + 2.0) | in_sheath)
 
 
@@ -180,7 +182,8 @@ def test_dark_centroid_follows_ground_truth(clean_renderer):
 def test_face_block_bright_where_expected(renderer, frame):
     cfg = renderer.config
     # Inside the block: 3..22 mm behind the face, within ±15 mm along it.
-    inside = np.array([[FACE_Q[0] + d, y] for d in (3e-3, 10e-3, 22e-3) for y in (-15e-3, 0.0, 15e-3)])
+    inside = np.array([[FACE_Q[0] + d, y] for d in (3e-3, 10e-3, 22e-3)
+                       for y in (-15e-3, 0.0, 15e-3)])
     uv = renderer.project_centreline_px(inside)
     vals = map_coordinates(frame.astype(float), [uv[:, 1], uv[:, 0]], order=1)
     assert np.all(vals > 130)
@@ -192,7 +195,8 @@ def test_face_block_bright_where_expected(renderer, frame):
     assert before - after > 10  # backdrop (≈190) is brighter than the sensor block (≈170)
     # A different face pose moves the block.
     rotated = renderer.render(straight(), [0.03, 0.03], [-0.6, -0.8], np.random.default_rng(0))
-    centre_in = renderer.project_centreline_px(np.array([[0.03, 0.03]]) - 10e-3 * np.array([[-0.6, -0.8]]))[0]
+    centre_in = renderer.project_centreline_px(np.array([[0.03, 0.03]])
+                                               - 10e-3 * np.array([[-0.6, -0.8]]))[0]
     assert abs(int(rotated[int(centre_in[1]), int(centre_in[0])]) - cfg.sensor_grey) < 30
 
 
@@ -229,12 +233,14 @@ def test_extras_blobs_and_lighting(clean_renderer):
     cl = straight()
     plain = clean_renderer.render(cl, FACE_Q, FACE_N, np.random.default_rng(0)).astype(float)
     extras = {"blobs": [((500.0, 80.0), 12.0, 30.0)], "lighting_gradient": (0.3, 0.0)}
-    img = clean_renderer.render(cl, FACE_Q, FACE_N, np.random.default_rng(0), extras=extras).astype(float)
+    img = clean_renderer.render(cl, FACE_Q, FACE_N, np.random.default_rng(0),
+                                extras=extras).astype(float)
     assert img[80, 500] < 60 and plain[80, 500] > 100
     assert img[80, 530] > 100  # outside the blob
     ratio = img[20:60, :] / plain[20:60, :]
     assert ratio[:, -20:].mean() > ratio[:, :20].mean() + 0.2
-    same = clean_renderer.render(cl, FACE_Q, FACE_N, np.random.default_rng(0), extras=RenderExtras())
+    same = clean_renderer.render(cl, FACE_Q, FACE_N, np.random.default_rng(0),
+                                 extras=RenderExtras())
     assert np.array_equal(same, plain.astype(np.uint8))
 
 
@@ -284,7 +290,8 @@ def test_render_input_validation(renderer):
     with pytest.raises(ValueError, match="centreline_m"):
         renderer.render(np.zeros((1, 2)), FACE_Q, FACE_N, rng)
     with pytest.raises(ValueError, match="blobs"):
-        renderer.render(straight(), FACE_Q, FACE_N, rng, extras={"blobs": [((1.0, 2.0), -1.0, 10.0)]})
+        renderer.render(straight(), FACE_Q, FACE_N, rng,
+                        extras={"blobs": [((1.0, 2.0), -1.0, 10.0)]})
 
 
 def test_polyline_distance_exact_against_brute_force():
@@ -297,7 +304,8 @@ def test_polyline_distance_exact_against_brute_force():
     d_fast, s_fast = _polyline_distance(q, dense, s)  # KD-tree hint
     a, b = dense[:-1], dense[1:]
     ab = b - a
-    t = np.clip(np.einsum("nij,ij->ni", q[:, None, :] - a[None], ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+    t = np.clip(np.einsum("nij,ij->ni", q[:, None, :] - a[None], ab)
+                / np.einsum("ij,ij->i", ab, ab), 0, 1)
     foot = a[None] + t[..., None] * ab[None]
     d_all = np.linalg.norm(q[:, None, :] - foot, axis=-1)
     np.testing.assert_allclose(d_fast, d_all.min(axis=1), rtol=0, atol=1e-12)

@@ -12,8 +12,13 @@ from cflab.devices import Heartbeat, InsertionMotor, LinkLostError, Stage, Trave
 from cflab.hardware import protocol as P
 from cflab.hardware.emulators.uno import EmulatedBoard
 from cflab.hardware.protocol import ErrorCode
-from cflab.hardware.serial_link import (DeviceErrorCode, DeviceTravelLimitError,
-                                        ProtocolVersionError, SerialLink, stage_limits_steps)
+from cflab.hardware.serial_link import (
+    DeviceErrorCode,
+    DeviceTravelLimitError,
+    ProtocolVersionError,
+    SerialLink,
+    stage_limits_steps,
+)
 
 FAST_STAGE = StageConfig(step_rate_hz=5000.0, settle_s=0.0)
 
@@ -223,7 +228,7 @@ def test_fuzz_reply_parser():
         else:
             data = P.frame(bytes(rng.choice(b"0123456789 OKER-ABC") for _ in range(rng.randint(1, 30))))
         try:
-            rep = P.parse_reply(data)
+            P.parse_reply(data)
         except P.ReplyParseError:
             n_raised += 1
             continue

@@ -22,13 +22,32 @@ Traceback (most recent call last):
 cflab.exceptions.ConfigError: stage.lead_m must be > 0, got -1.0
 """
 
-from cflab.config.hardware import (DAQ_DRIVERS, DAQ_TERMINALS, DAQ_TIMINGS, FIRMWARE_PINS,
-                                   WATCHDOG_MS, XL430_TICKS_PER_REV, CameraDeviceConfig,
-                                   DaqConfig, HardwareConfig, HeartbeatDriveConfig, PinsConfig,
-                                   SerialPortConfig, ServoConfig, ServosConfig)
+from cflab.config.hardware import (
+    DAQ_DRIVERS,
+    DAQ_TERMINALS,
+    DAQ_TIMINGS,
+    FIRMWARE_PINS,
+    WATCHDOG_MS,
+    XL430_TICKS_PER_REV,
+    CameraDeviceConfig,
+    DaqConfig,
+    HardwareConfig,
+    HeartbeatDriveConfig,
+    PinsConfig,
+    SerialPortConfig,
+    ServoConfig,
+    ServosConfig,
+)
 from cflab.config.io import config_from_dict, config_to_dict, load_config, save_config
-from cflab.config.rig import (BACKENDS, CameraConfig, CatheterConfig, ContactConfig, RigConfig,
-                              SensorConfig, StageConfig)
+from cflab.config.rig import (
+    BACKENDS,
+    CameraConfig,
+    CatheterConfig,
+    ContactConfig,
+    RigConfig,
+    SensorConfig,
+    StageConfig,
+)
 
 __all__ = [
     "CameraConfig", "CatheterConfig", "ContactConfig", "StageConfig", "SensorConfig", "RigConfig",

@@ -10,8 +10,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from cflab._validation import (FINITE, NONNEG, POSITIVE, Flag, InstanceOf, Integer, OneOf, Real,
-                               Text, Validated, Vector, check)
+from cflab._validation import (
+    FINITE,
+    POSITIVE,
+    Flag,
+    InstanceOf,
+    Integer,
+    OneOf,
+    Text,
+    Validated,
+    Vector,
+    check,
+)
 
 __all__ = ["SerialPortConfig", "PinsConfig", "HeartbeatDriveConfig", "DaqConfig",
            "CameraDeviceConfig", "ServoConfig", "ServosConfig", "HardwareConfig", "WATCHDOG_MS",

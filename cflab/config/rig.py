@@ -12,12 +12,19 @@ parameters because a real bench has the same quantities.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
-from cflab._validation import (FINITE, NONNEG, POSITIVE, Flag, InstanceOf, Integer, OneOf, Real,
-                               Text, Validated, Vector, check)
-
+from cflab._validation import (
+    NONNEG,
+    POSITIVE,
+    InstanceOf,
+    Integer,
+    OneOf,
+    Real,
+    Validated,
+    Vector,
+    check,
+)
 from cflab.camera import CameraModel
 from cflab.config.hardware import HardwareConfig
 

@@ -3,7 +3,14 @@
 The controlled contact force is the magnitude ``|F| = hypot(fx, fy)`` of the vision estimate.
 """
 
-from cflab.control.loop import COLUMNS, ControlResult, SafetyConfig, TruthFrameEstimator, WallClock, run_loop
+from cflab.control.loop import (
+    COLUMNS,
+    ControlResult,
+    SafetyConfig,
+    TruthFrameEstimator,
+    WallClock,
+    run_loop,
+)
 from cflab.control.pd import PDConfig, PDForceController
 from cflab.control.references import Reference, levels_reference, sine_reference, step_reference
 

@@ -37,9 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cflab.devices import DeviceError, LinkLostError, WallClock  # noqa: F401  (re-exported)
 from cflab.control.pd import PDConfig, PDForceController
 from cflab.control.references import Reference
+from cflab.devices import DeviceError, LinkLostError, WallClock  # noqa: F401  (re-exported)
 
 __all__ = ["SafetyConfig", "ControlResult", "run_loop", "WallClock", "TruthFrameEstimator",
            "COLUMNS"]
@@ -277,6 +277,21 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
     Returns
     -------
     ControlResult
+
+    Examples
+    --------
+    Close the loop on the manipulator twin with the surrogate estimator (the true force of the
+    delivered frame plus noise; use a trained :class:`~cflab.models.estimator.ForceEstimator` for
+    the thesis's experiment):
+
+    >>> from cflab import PDConfig, open_manipulator_rig, run_loop
+    >>> from cflab.control import TruthFrameEstimator, step_reference
+    >>> from cflab.config.twins import ManipulatorConfig
+    >>> with open_manipulator_rig(ManipulatorConfig(render=False), seed=0) as rig:
+    ...     res = run_loop(rig, TruthFrameEstimator(0.005, 0), step_reference(0.2, 2.0),
+    ...                    PDConfig(kp_pwm_per_N=1300.0, kd_pwm_s_per_N=35.0))
+    >>> res.stop_reason, bool(abs(res.f_true_N[-1] - 0.2) < 0.05)
+    ('completed', True)
     """
     from cflab.vision import CatheterNotFoundError
 

@@ -73,6 +73,15 @@ class PDForceController:
     At step ``k`` with error ``e_k = F_d − F_est`` (N): ``ē_k = ē_{k−1} + a (e_k − ē_{k−1})``
     with ``a = 1 − exp(−T/τ)`` (``a = 1`` for τ = 0), ``u_k = Kp e_k + Kd (ē_k − ē_{k−1}) / T``,
     clamped to ``±output_limit_pwm``. The first step has no derivative term.
+
+    Examples
+    --------
+    >>> from cflab import PDConfig, PDForceController
+    >>> pd = PDForceController(PDConfig(kp_pwm_per_N=1000.0, kd_pwm_s_per_N=0.0, period_s=0.1))
+    >>> pd.update(0.2, 0.1)                          # 0.1 N short of 0.2 N: push with PWM 100
+    100.0
+    >>> pd.update(0.2, -5.0)                         # the command is clamped to the PWM range
+    255.0
     """
 
     def __init__(self, config: PDConfig | None = None) -> None:

@@ -11,8 +11,17 @@ The device errors (:class:`~cflab.exceptions.DeviceError`, ``TravelLimitError``,
 """
 
 from cflab.devices.clocks import SimClock, WallClock
-from cflab.devices.protocols import (Camera, Clock, ForceReading, ForceSensor, Heartbeat,
-                                     InsertionMotor, ResumePoint, Rig, Stage)
+from cflab.devices.protocols import (
+    Camera,
+    Clock,
+    ForceReading,
+    ForceSensor,
+    Heartbeat,
+    InsertionMotor,
+    ResumePoint,
+    Rig,
+    Stage,
+)
 from cflab.exceptions import DeviceError, LinkLostError, TravelLimitError
 
 __all__ = ["Camera", "Clock", "ForceReading", "ForceSensor", "Heartbeat", "InsertionMotor",

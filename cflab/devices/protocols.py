@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+
 from cflab.exceptions import DeviceError
 
 log = logging.getLogger(__name__)

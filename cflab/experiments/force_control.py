@@ -36,10 +36,10 @@ import numpy as np
 
 from cflab.config.twins import ManipulatorConfig
 from cflab.control.loop import ControlResult, SafetyConfig, TruthFrameEstimator, run_loop
-from cflab.control.performance import rms_error, step_metrics
 from cflab.control.pd import PDConfig
-from cflab.rigs import open_manipulator_rig
+from cflab.control.performance import rms_error, step_metrics
 from cflab.control.references import Reference, levels_reference, sine_reference, step_reference
+from cflab.rigs import open_manipulator_rig
 
 __all__ = ["EXPERIMENTS", "HEARTBEAT", "PERIODS_S", "run_name", "make_reference",
            "run_experiment", "run_metrics", "run_suite", "write_metrics", "tune_gains",

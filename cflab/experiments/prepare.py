@@ -16,8 +16,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from cflab.acquisition import (FULL_TRAVEL_MICROSTEPS, QUICK_ESTIMATOR_PLAN, AcquisitionPlan,
-                               acquire)
+from cflab.acquisition import FULL_TRAVEL_MICROSTEPS, QUICK_ESTIMATOR_PLAN, AcquisitionPlan, acquire
 from cflab.dataset import load_dataset
 from cflab.models.estimator import ForceEstimator
 from cflab.models.workflow import train_estimator

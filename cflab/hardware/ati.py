@@ -106,7 +106,8 @@ def _float(path, element: str, attr: str, text: str | None, default: float | Non
 
 
 def _rows(path, calib: ET.Element, tag: str, n_gauges: int, scaled: bool):
-    """Rows of ``tag`` elements (``Axis``/``UserAxis``) as a (6, n) array in file units, and max loads."""
+    """Rows of ``tag`` elements (``Axis``/``UserAxis``) as a (6, n) array in file units, and max
+    loads."""
     elems = [e for e in calib.iter(tag)]
     if not elems:
         return None, None
@@ -182,7 +183,8 @@ def load_ati_calibration(path: str | Path) -> ATICalibration:
         raise ATICalibrationError(f"{path}: cannot read the ATI calibration file "
                                   f"({exc.strerror or exc})") from None
     except ET.ParseError as exc:
-        raise ATICalibrationError(f"{path}: not a well-formed XML calibration file ({exc})") from None
+        raise ATICalibrationError(f"{path}: not a well-formed XML calibration file "
+                                  f"({exc})") from None
     if root.tag != "FTSensor":
         raise _err(path, root.tag, "root element must be <FTSensor> (is this an ATI .cal file?)")
     ng_text = root.get("NumGages")
@@ -203,7 +205,8 @@ def load_ati_calibration(path: str | Path) -> ATICalibration:
     cal = cals[0]
     fu, tu = cal.get("ForceUnits", ""), cal.get("TorqueUnits", "")
     du, au = cal.get("DistUnits", ""), cal.get("AngleUnits", "degrees")
-    for attr, value, table in (("ForceUnits", fu, _FORCE_PER_LBF), ("TorqueUnits", tu, _TORQUE_PER_LBFIN),
+    for attr, value, table in (("ForceUnits", fu, _FORCE_PER_LBF),
+                               ("TorqueUnits", tu, _TORQUE_PER_LBFIN),
                                ("DistUnits", du, _DIST_PER_IN), ("AngleUnits", au, _ANGLE_PER_DEG)):
         if value not in table:
             raise _err(path, "Calibration", f"{attr}={value!r} is not one of {sorted(table)}")
@@ -224,8 +227,10 @@ def load_ati_calibration(path: str | Path) -> ATICalibration:
         d = np.zeros(3)
         r = np.zeros(3)
         if bt is not None:
-            d = np.array([_float(path, "BasicTransform", k, bt.get(k), 0.0) for k in ("Dx", "Dy", "Dz")])
-            r = np.array([_float(path, "BasicTransform", k, bt.get(k), 0.0) for k in ("Rx", "Ry", "Rz")])
+            d = np.array([_float(path, "BasicTransform", k, bt.get(k), 0.0)
+                          for k in ("Dx", "Dy", "Dz")])
+            r = np.array([_float(path, "BasicTransform", k, bt.get(k), 0.0)
+                          for k in ("Rx", "Ry", "Rz")])
             r = r / _ANGLE_PER_DEG[au]
         dc = _TORQUE_PER_LBFIN[tu] / (_FORCE_PER_LBF[fu] * _DIST_PER_IN[du])
         matrix, maxes, source = _ttm(d, r, dc) @ basic, basic_max, "Axis"
@@ -248,7 +253,8 @@ def load_ati_calibration(path: str | Path) -> ATICalibration:
                           bipolar=bipolar, source=source, path=str(path))
 
 
-def write_ati_calibration(path: str | Path, calibration: FTCalibration, *, body_style: str = "Mini40",
+def write_ati_calibration(path: str | Path, calibration: FTCalibration, *,
+                          body_style: str = "Mini40",
                           part_number: str = "SI-20-1", force_units: str = "N",
                           torque_units: str = "N-mm", dist_units: str = "mm",
                           basic_dz: float = 0.0, user_axis: bool = True,
@@ -279,14 +285,16 @@ def write_ati_calibration(path: str | Path, calibration: FTCalibration, *, body_
     lines = ['<?xml version="1.0" encoding="utf-8"?>',
              f'<FTSensor Serial="{calibration.serial}" BodyStyle="{body_style}" Family="DAQ" '
              f'NumGages="6" CalFileVersion="1.1">',
-             f'  <Calibration PartNumber="{part_number}" CalDate="1/1/2022" ForceUnits="{force_units}" '
+             f'  <Calibration PartNumber="{part_number}" CalDate="1/1/2022" '
+             f'ForceUnits="{force_units}" '
              f'TorqueUnits="{torque_units}" DistUnits="{dist_units}" OutputMode="Ground Referenced '
              f'Differential" OutputRange="20" HWTempComp="True" GainMultiplier="1" '
              f'CableLossDetection="False" OutputBipolar="True">']
     mx = np.asarray(max_loads, dtype=float) * conv
     for i, name in enumerate(AXIS_NAMES):
         vals = " ".join(f"{v:.10g}" for v in basic[i] * scales[i])
-        lines.append(f'    <Axis Name="{name}" values="{vals}" max="{mx[i]:g}" scale="{scales[i]:.15g}"/>')
+        lines.append(f'    <Axis Name="{name}" values="{vals}" max="{mx[i]:g}" '
+                     f'scale="{scales[i]:.15g}"/>')
     lines.append(f'    <BasicTransform Dx="0" Dy="0" Dz="{basic_dz:g}" Rx="0" Ry="0" Rz="0"/>')
     if user_axis:
         for i, name in enumerate(AXIS_NAMES):

@@ -14,18 +14,12 @@ The software stand-ins for every part (the virtual bench) are in
 
 from __future__ import annotations
 
-import dataclasses
 import logging
-import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from cflab.config import (CameraDeviceConfig, DaqConfig, HardwareConfig, RigConfig, SerialPortConfig,
-                      ServosConfig, StageConfig, save_config)
-from cflab.devices import DeviceError, ResumePoint, Rig, WallClock
+from cflab.config import RigConfig
+from cflab.devices import DeviceError, Rig, WallClock
 
 __all__ = ["open_bench_rig", "watchdog_check"]
 

@@ -28,7 +28,6 @@ import cv2
 import numpy as np
 
 from cflab.config import CameraDeviceConfig
-from cflab.devices import DeviceError
 from cflab.exceptions import CameraError  # noqa: F401
 
 __all__ = ["CameraError", "OpenCVCamera", "ImageFolderCamera", "open_camera", "IMAGE_SUFFIXES"]
@@ -53,7 +52,8 @@ class _Postprocess:
         if frame.dtype != np.uint8:
             raise CameraError(f"{self.name}: frames are {frame.dtype}, expected 8-bit")
         if self.grey and frame.ndim == 3:
-            frame = cv2.cvtColor(frame, cv2.COLOR_BGRA2GRAY if frame.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+            frame = cv2.cvtColor(frame, cv2.COLOR_BGRA2GRAY if frame.shape[2] == 4
+                                 else cv2.COLOR_BGR2GRAY)
         elif not self.grey and frame.ndim == 2:
             frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
         if self.calibration is not None:
@@ -96,7 +96,8 @@ class OpenCVCamera:
 
     def __init__(self, source: int | str, *, width_px: int = 640, height_px: int = 480,
                  exposure: float | None = None, calibration=None, grey: bool = True,
-                 loop: bool = False, open_timeout_s: float = 3.0, latest: bool | None = None) -> None:
+                 loop: bool = False, open_timeout_s: float = 3.0,
+                 latest: bool | None = None) -> None:
         self.source = source
         self.name = f"camera {source}" if isinstance(source, int) else f"camera '{source}'"
         self._size = (int(width_px), int(height_px))
@@ -130,7 +131,8 @@ class OpenCVCamera:
         self._stop = threading.Event()
         self._thread = None
         if self.latest:
-            self._thread = threading.Thread(target=self._grabber, name=f"grab {source}", daemon=True)
+            self._thread = threading.Thread(target=self._grabber, name=f"grab {source}",
+                                            daemon=True)
             self._thread.start()
         try:
             first = self.grab()  # fail now, with the device named, if no frames come (or bad size)
@@ -264,7 +266,8 @@ class ImageFolderCamera:
         """Nothing to release."""
 
 
-def open_camera(config: CameraDeviceConfig, base_dir: str | Path = ".") -> OpenCVCamera | ImageFolderCamera:
+def open_camera(config: CameraDeviceConfig,
+                base_dir: str | Path = ".") -> OpenCVCamera | ImageFolderCamera:
     """Open the camera a rig file describes (relative paths against ``base_dir``).
 
     ``path`` empty → device ``index``; a folder → :class:`ImageFolderCamera`; anything else →
@@ -283,12 +286,14 @@ def open_camera(config: CameraDeviceConfig, base_dir: str | Path = ".") -> OpenC
         except ValueError as exc:
             raise CameraError(f"camera calibration_file: {exc}") from None
         if tuple(cal.image_size_px) != (config.width_px, config.height_px):
-            raise CameraError(f"{cal_path}: calibrated at {cal.image_size_px[0]}x{cal.image_size_px[1]} "
+            raise CameraError(f"{cal_path}: calibrated at "
+                              f"{cal.image_size_px[0]}x{cal.image_size_px[1]} "
                               f"px, the camera runs at {config.width_px}x{config.height_px} px")
     kw = dict(width_px=config.width_px, height_px=config.height_px, calibration=cal,
               grey=config.grey, loop=config.loop)
     if not config.path:
-        return OpenCVCamera(config.index, exposure=None if config.auto_exposure else config.exposure,
+        return OpenCVCamera(config.index,
+                            exposure=None if config.auto_exposure else config.exposure,
                             open_timeout_s=config.open_timeout_s, **kw)
     src = config.path
     if not _is_live(src):

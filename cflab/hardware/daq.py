@@ -2,8 +2,8 @@
 
 Six differential analog inputs (one per strain gauge, ±10 V) are sampled at ``rate_hz``; each
 :meth:`DaqForceSensor.read` averages ``samples_per_read`` samples per channel and converts the
-bias-free volts with the transducer's calibration matrix (:func:`cflab.devices.ftsensor.gauges_to_wrench`,
-the same arithmetic as the twin's sensor). Timing:
+bias-free volts with the transducer's calibration matrix
+(:func:`cflab.devices.ftsensor.gauges_to_wrench`, the same arithmetic as the twin's sensor). Timing:
 
 * ``finite`` (default): every reading acquires ``samples_per_read`` new samples (the task
   starts and stops on each read), so a reading never contains samples from before the call;
@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from cflab.config import DaqConfig
-from cflab.devices import DeviceError, ForceReading, LinkLostError
+from cflab.devices import ForceReading
 from cflab.devices.ftsensor import FTCalibration, gauges_to_wrench
 from cflab.exceptions import DaqDriverError, DaqNotInstalledError, DaqTimeoutError  # noqa: F401
 
@@ -130,7 +130,8 @@ class DaqForceSensor:
             mode = (C.AcquisitionType.FINITE if cfg.timing == "finite"
                     else C.AcquisitionType.CONTINUOUS)
             # continuous: buffer a few readings' worth so the most recent samples are available
-            n = cfg.samples_per_read if cfg.timing == "finite" else max(1000, 10 * cfg.samples_per_read)
+            n = (cfg.samples_per_read if cfg.timing == "finite"
+                 else max(1000, 10 * cfg.samples_per_read))
             try:
                 task.timing.cfg_samp_clk_timing(cfg.rate_hz, sample_mode=mode, samps_per_chan=n)
                 if cfg.timing == "continuous":
@@ -188,7 +189,8 @@ class DaqForceSensor:
             raise self._wrap(exc, f"read {cfg.samples_per_read} samples") from None
         arr = np.asarray(data, dtype=float)
         if arr.ndim != 2 or arr.shape[0] != 6 or arr.shape[1] < 1:
-            raise DaqDriverError(f"{self._describe()}: expected 6 channels x {cfg.samples_per_read} "
+            raise DaqDriverError(f"{self._describe()}: expected 6 channels x "
+                                 f"{cfg.samples_per_read} "
                                  f"samples, got data of shape {arr.shape}")
         volts = arr.mean(axis=1)
         lim = 0.995 * max(abs(cfg.min_V), abs(cfg.max_V))
@@ -207,7 +209,8 @@ class DaqForceSensor:
         return gauges_to_wrench(self.raw_volts(), self.calibration, self._tare)
 
     def read(self) -> ForceReading:
-        """Read Fx, Fy, Fz in N (tare removed, ``force_signs`` applied), stamped on the rig clock."""
+        """Read Fx, Fy, Fz in N (tare removed, ``force_signs`` applied), stamped on the rig
+        clock."""
         w = self.read_wrench()
         f = w[:3] * self._signs
         return ForceReading(float(f[0]), float(f[1]), float(f[2]), self._now())

@@ -21,7 +21,7 @@ import math
 import threading
 import time
 
-from cflab.config import ServoConfig, ServosConfig, XL430_TICKS_PER_REV
+from cflab.config import XL430_TICKS_PER_REV, ServoConfig, ServosConfig
 from cflab.devices import DeviceError
 from cflab.exceptions import ServoError, ServoLimitError  # noqa: F401
 
@@ -66,7 +66,8 @@ class DynamixelBus:
     Parameters
     ----------
     port : str
-        Serial device of the bus adapter (or a pty of :class:`cflab.hardware.virtual.EmulatedDynamixel`).
+        Serial device of the bus adapter (or a pty of
+        :class:`cflab.hardware.virtual.EmulatedDynamixel`).
     baudrate : int
         Bus speed (XL430 default 57600).
     names : dict, optional
@@ -275,10 +276,12 @@ class DynamixelServo:
         lo, hi = self.limits_rad
         if not (math.isfinite(position_rad) and lo - 1e-9 <= position_rad <= hi + 1e-9):
             raise ServoLimitError(f"servo '{self.name}' (id {self.id}): goal {position_rad!r} rad "
-                                  f"is outside the limits [{lo:.4f}, {hi:.4f}] rad", self.name, self.id)
+                                  f"is outside the limits [{lo:.4f}, {hi:.4f}] rad", self.name,
+                                  self.id)
         self.bus.write4(self.id, ADDR_GOAL_POSITION, self.rad_to_ticks(position_rad))
 
-    def move_to(self, position_rad: float, *, tol_rad: float = 0.01, timeout_s: float = 3.0) -> float:
+    def move_to(self, position_rad: float, *, tol_rad: float = 0.01,
+                timeout_s: float = 3.0) -> float:
         """Set the goal and wait until the present position is within ``tol_rad``; return it."""
         self.set_goal_rad(position_rad)
         deadline = time.monotonic() + timeout_s
@@ -287,7 +290,8 @@ class DynamixelServo:
             if abs(pos - position_rad) <= tol_rad:
                 return pos
             if time.monotonic() > deadline:
-                raise ServoError(f"servo '{self.name}' (id {self.id}): did not reach {position_rad:.4f} "
+                raise ServoError(f"servo '{self.name}' (id {self.id}): did not reach "
+                                 f"{position_rad:.4f} "
                                  f"rad within {timeout_s} s (at {pos:.4f} rad)", self.name, self.id)
             time.sleep(0.01)
 

@@ -16,6 +16,7 @@ import math
 import re
 from dataclasses import dataclass
 from enum import IntEnum
+
 from cflab.config.hardware import WATCHDOG_MS, WATCHDOG_RANGE_MS
 from cflab.exceptions import ReplyParseError, RequestError
 

@@ -24,15 +24,14 @@ import operator
 import random
 import threading
 import time
-from dataclasses import dataclass
 
 import serial
 
 from cflab.config import HeartbeatDriveConfig, SerialPortConfig, StageConfig
 from cflab.devices import DeviceError, LinkLostError, TravelLimitError
+from cflab.exceptions import DeviceErrorCode, DeviceTravelLimitError, ProtocolVersionError  # noqa: F401
 from cflab.hardware import protocol as P
 from cflab.hardware.protocol import ErrorCode, Reply
-from cflab.exceptions import DeviceErrorCode, DeviceTravelLimitError, ProtocolVersionError  # noqa: F401
 
 __all__ = [
     "SerialLink",
@@ -52,7 +51,8 @@ _TRANSPORT_CODES = (ErrorCode.CRC, ErrorCode.SYNTAX, ErrorCode.OVERFLOW)
 
 
 def stage_limits_steps(stage: StageConfig) -> tuple[int, int]:
-    """Travel limits of ``stage`` in whole micro-steps, rounded inward: ``(min_steps, max_steps)``."""
+    """Travel limits of ``stage`` in whole micro-steps, rounded inward:
+    ``(min_steps, max_steps)``."""
     lo = math.ceil(stage.min_m / stage.step_m - 1e-9)
     hi = math.floor(stage.max_m / stage.step_m + 1e-9)
     return lo, hi
@@ -139,11 +139,13 @@ class SerialLink:
                     raise LinkLostError(f"{self.config.port}: no answer to HELLO within "
                                         f"{self.config.connect_timeout_s} s") from None
         if len(rep.values) != 8 or rep.values[0] != "CFLAB":
-            raise ProtocolVersionError(f"{self.config.port}: not a cflab board (HELLO -> {rep.values})")
+            raise ProtocolVersionError(f"{self.config.port}: not a cflab board "
+                                       f"(HELLO -> {rep.values})")
         try:
             fields = tuple(int(v) for v in rep.values[1:])
         except ValueError:
-            raise ProtocolVersionError(f"{self.config.port}: malformed HELLO reply {rep.values}") from None
+            raise ProtocolVersionError(f"{self.config.port}: malformed HELLO reply "
+                                       f"{rep.values}") from None
         if fields[0] != P.PROTOCOL_VERSION:
             raise ProtocolVersionError(f"{self.config.port}: board speaks protocol version "
                                        f"{fields[0]}, this driver {P.PROTOCOL_VERSION}")
@@ -197,7 +199,8 @@ class SerialLink:
                 del self._rx[:i + 1]
                 return line
             if len(self._rx) > 4 * P.LINE_MAX:  # garbage without newlines: drop it
-                log.debug("%s: dropping %d bytes without a newline", self.config.port, len(self._rx))
+                log.debug("%s: dropping %d bytes without a newline", self.config.port,
+                          len(self._rx))
                 self._rx.clear()
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -296,7 +299,8 @@ class SerialLink:
                             break
                         log.debug("%s: %s -> %s", self.config.port, text,
                                   raw[:-1].decode("ascii", "replace"))
-                        cls = DeviceTravelLimitError if rep.code == ErrorCode.LIMIT else DeviceErrorCode
+                        cls = (DeviceTravelLimitError if rep.code == ErrorCode.LIMIT
+                               else DeviceErrorCode)
                         raise cls(rep.code, seq, text)
                 except (serial.SerialException, OSError) as exc:
                     log.debug("%s: %s failed: %s", self.config.port, text, exc)
@@ -307,14 +311,16 @@ class SerialLink:
             raise LinkLostError(f"{self.config.port}: {text}: {why} after {retries + 1} attempt(s)")
 
     def ping(self) -> tuple[int, int, int]:
-        """``PING``: ``(position_steps, pwm, flags)``; flags bit 0 moving, 1 heartbeat, 2 watchdog tripped."""
+        """``PING``: ``(position_steps, pwm, flags)``; flags bit 0 moving, 1 heartbeat, 2 watchdog
+        tripped."""
         pos, pwm, flags = self.request("PING").ints()
         self._position = pos
         return pos, pwm, flags
 
     # ------------------------------------------------------------------ keep-alive
     def _start_keepalive(self) -> None:
-        if not self.config.keepalive or (self._keepalive_thread and self._keepalive_thread.is_alive()):
+        if not self.config.keepalive or (self._keepalive_thread
+                                         and self._keepalive_thread.is_alive()):
             return
         self._keepalive_stop.clear()
         self._keepalive_thread = threading.Thread(target=self._keepalive, name="cflab-keepalive",

@@ -20,7 +20,6 @@ import logging
 import math
 from dataclasses import dataclass, field
 
-
 from cflab.imaging.frames import Pose, from_rotation_vector, rotation_vector
 from cflab.imaging.interfaces import CameraMount, EMReading, EMTracker
 

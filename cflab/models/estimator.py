@@ -51,6 +51,21 @@ class ForceEstimator:
         Kept for saving as ``model.keras`` and for checks against Keras.
     ood : cflab.models.ood.OODGuard, optional
         Out-of-distribution guard (:meth:`predict_with_ood`); saved/loaded with the folder.
+
+    Examples
+    --------
+    Train a small estimator, save it, reload it in numpy only and estimate the force of a frame:
+
+    >>> from cflab import AcquisitionPlan, ForceEstimator, acquire, open_rig, train_estimator
+    >>> with open_rig(seed=0) as rig:
+    ...     _ = acquire(rig, "set", AcquisitionPlan(n_samples=60, microsteps_per_sample=100),
+    ...                 progress=False)
+    ...     rig.stage.move_steps(-3000)
+    ...     frame = rig.camera.grab()
+    >>> _ = train_estimator("set", epochs=3, cache_dir=None, progress=False).estimator.save("est")
+    >>> est = ForceEstimator.load("est")
+    >>> est.predict(frame).shape                     # (fx, fy) in newtons
+    (2,)
     """
 
     def __init__(self, settings, mean, scale, net: NumpyNet, *, calibration=None, meta=None,

@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
 from cflab.exceptions import OutOfDistributionError  # noqa: F401
 
 __all__ = ["OODConfig", "OODGuard", "OutOfDistributionError", "fit_guard_for_estimator"]

@@ -21,7 +21,7 @@ from cflab.models._keras import keras as _keras
 from cflab.models.configs import ModelConfig
 from cflab.models.numpy_net import NumpyNet
 
-__all__ = ["DenseForceRegressor", "build_network", "make_model", "make_pipeline"]
+__all__ = ["DenseForceRegressor", "build_network", "make_model", "make_scaled_model"]
 
 log = logging.getLogger(__name__)
 
@@ -163,6 +163,6 @@ def make_model(config: ModelConfig, *, random_state: int = 0, epochs: int | None
                                early_stopping=config.early_stopping, random_state=random_state)
 
 
-def make_pipeline(config: ModelConfig, **kwargs) -> Pipeline:
+def make_scaled_model(config: ModelConfig, **kwargs) -> Pipeline:
     """``StandardScaler`` (fitted on the training split only) → model."""
     return Pipeline([("scale", StandardScaler()), ("model", make_model(config, **kwargs))])

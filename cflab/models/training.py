@@ -19,12 +19,11 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
-
 from sklearn.exceptions import ConvergenceWarning
 
 from cflab.models.configs import TABLE_3_1, ModelConfig
-from cflab.models.regressors import make_pipeline
 from cflab.models.metrics import force_metrics
+from cflab.models.regressors import make_scaled_model
 from cflab.models.splits import Split
 
 __all__ = ["TrainedModel", "train_config", "Table31Result", "run_table_3_1", "table_3_1_findings"]
@@ -73,11 +72,12 @@ class TrainedModel:
 def train_config(config: ModelConfig, X: np.ndarray, y_N: np.ndarray, split: Split, *,
                  y_true_N: np.ndarray | None = None, epochs: int | None = None,
                  random_state: int = 0, dropout_reading: str = "keep") -> TrainedModel:
-    """Train ``config`` on ``X[split.train]`` (validation ``X[split.val]``), test on ``split.test``."""
+    """Train ``config`` on ``X[split.train]`` (validation ``X[split.val]``), test on
+    ``split.test``."""
     X = np.asarray(X, float)
     y_N = np.asarray(y_N, float)
     t0 = time.perf_counter()
-    pipe = make_pipeline(config, random_state=random_state, epochs=epochs,
+    pipe = make_scaled_model(config, random_state=random_state, epochs=epochs,
                          dropout_reading=dropout_reading)
     tr, va, te = split.train, split.val, split.test
     notes = []
@@ -154,7 +154,8 @@ class Table31Result:
                 "| thesis R² (quoted) |\n|" + "---|" * 13)
         lines = [head]
         for _, r in df.iterrows():
-            truth = f"{r['mae_true_N']:.4f}" if "mae_true_N" in r and r["mae_true_N"] == r["mae_true_N"] else "–"
+            truth = (f"{r['mae_true_N']:.4f}"
+                     if "mae_true_N" in r and r["mae_true_N"] == r["mae_true_N"] else "–")
             lines.append(
                 f"| {r['no']} | {r['method']} | {r['configuration']} | {r['layers']} | "
                 f"{r['feature_dim']} | {r['skip_px']} | {r['mae_N']:.4f} | {r['mse_N2']:.3e} | "
@@ -162,13 +163,15 @@ class Table31Result:
                 f"{r['thesis_r2']} |")
         return "\n".join(lines) + "\n"
 
-    def save(self, figures_dir: str | Path = "figures", name: str = "table_3_1") -> tuple[Path, Path]:
+    def save(self, figures_dir: str | Path = "figures",
+             name: str = "table_3_1") -> tuple[Path, Path]:
         """Write ``<name>.csv`` and ``<name>.md`` into ``figures_dir``."""
         out = Path(figures_dir)
         out.mkdir(parents=True, exist_ok=True)
         csv_path, md_path = out / f"{name}.csv", out / f"{name}.md"
         self.to_pandas().to_csv(csv_path, index=False)
-        md = (f"Table 3.1 reproduced on {'the digital twin' if self.dataset_fingerprint else 'data'}"
+        md = ("Table 3.1 reproduced on "
+              f"{'the digital twin' if self.dataset_fingerprint else 'data'}"
               f" (seed {self.seed}{'' if self.epochs is None else f', {self.epochs} epochs'}). "
               "Thesis columns are quoted from the thesis.\n\n" + self.to_markdown())
         notes = [f"- row {r.config.no}: {n}" for r in self.rows for n in r.notes]

@@ -78,6 +78,20 @@ def train_estimator(dataset, config: ModelConfig = CH4_ESTIMATOR, *, seed: int =
         Undistort feature points with it (stored with the estimator).
     settings : FeatureSettings, optional
         Override :func:`feature_settings_for` (e.g. the robust extractor).
+
+    Examples
+    --------
+    Train the chapter-4 estimator on a small twin data set (a few epochs, to keep this quick):
+
+    >>> from cflab import AcquisitionPlan, acquire, open_rig, train_estimator
+    >>> with open_rig(seed=0) as rig:
+    ...     _ = acquire(rig, "set", AcquisitionPlan(n_samples=60, microsteps_per_sample=100),
+    ...                 progress=False)
+    >>> out = train_estimator("set", epochs=3, cache_dir=None, progress=False)
+    >>> sorted(out.trained.metrics["mae_N"])
+    ['fx', 'fy', 'mean']
+    >>> out.estimator.save("estimator")              # a folder, no pickle
+    PosixPath('estimator')
     """
     from cflab.feature_cache import features_from_dataset
 

@@ -38,8 +38,6 @@ import dataclasses
 import logging
 import math
 from collections import deque
-from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 

@@ -42,18 +42,23 @@ import dataclasses
 import logging
 import math
 from collections import OrderedDict
-from dataclasses import dataclass
 
 import numpy as np
 
 from cflab.config import RigConfig
 from cflab.config.twins import AdaptiveImagingConfig
-from cflab.imaging.frames import (Pose, decompose_plane_rotation, from_rotation_vector,
-                              reference_plane_pose, rot_x, rotation_vector)
+from cflab.devices import Rig
+from cflab.imaging.frames import (
+    Pose,
+    decompose_plane_rotation,
+    from_rotation_vector,
+    reference_plane_pose,
+    rot_x,
+    rotation_vector,
+)
 from cflab.imaging.interfaces import EMReading
 from cflab.imaging.tracking import CameraTracker, TrackingConfig
 from cflab.sim.catheter import RodContactSolver, _Rod
-from cflab.devices import Rig
 from cflab.sim.manipulator import ManipulatorConfig, ManipulatorTwin, manipulator_rig
 
 __all__ = ["AdaptiveImagingConfig", "PrebentContactSolver", "PosedRenderer",

@@ -139,17 +139,21 @@ class SceneConfig:
         if not isinstance(self.camera, CameraModel):
             raise ValueError(f"camera must be a CameraModel, got {type(self.camera).__name__}")
         object.__setattr__(self, "base_px", _check_finite_pair("base_px", self.base_px))
-        object.__setattr__(self, "plane_tilt_deg", _check_finite_pair("plane_tilt_deg", self.plane_tilt_deg))
+        object.__setattr__(self, "plane_tilt_deg",
+                           _check_finite_pair("plane_tilt_deg", self.plane_tilt_deg))
         tx, ty = self.plane_tilt_deg
         if abs(tx) >= 80 or abs(ty) >= 80:
-            raise ValueError(f"plane_tilt_deg components must be within ±80 deg, got {self.plane_tilt_deg}")
+            raise ValueError("plane_tilt_deg components must be within ±80 deg, "
+                             f"got {self.plane_tilt_deg}")
         positive = (
-            "distance_m", "shaft_diameter_m", "sheath_diameter_m", "holder_length_m", "holder_height_m",
-            "sensor_half_width_m", "sensor_depth_m", "background_texture_length_m",
+            "distance_m", "shaft_diameter_m", "sheath_diameter_m", "holder_length_m",
+            "holder_height_m", "sensor_half_width_m", "sensor_depth_m",
+            "background_texture_length_m",
         )
         non_negative = ("tip_electrode_length_m", "holder_gap_m", "background_gradient_levels",
                         "background_texture_std", "noise_std")
-        greys = ("background_grey", "shaft_grey", "tip_grey", "sheath_grey", "holder_grey", "sensor_grey")
+        greys = ("background_grey", "shaft_grey", "tip_grey", "sheath_grey", "holder_grey",
+                 "sensor_grey")
         for f in fields(self):
             if f.name in ("camera", "base_px", "plane_tilt_deg"):
                 continue
@@ -195,14 +199,16 @@ class RenderExtras:
     def __post_init__(self) -> None:
         gx, gy = _check_finite_pair("lighting_gradient", self.lighting_gradient)
         if abs(gx) >= 2 or abs(gy) >= 2:
-            raise ValueError(f"lighting_gradient components must be within ±2, got {self.lighting_gradient}")
+            raise ValueError("lighting_gradient components must be within ±2, "
+                             f"got {self.lighting_gradient}")
         object.__setattr__(self, "lighting_gradient", (gx, gy))
         blobs = []
         for i, blob in enumerate(self.blobs):
             try:
                 centre, radius, grey = blob
             except (TypeError, ValueError) as exc:
-                raise ValueError(f"blobs[{i}] must be (centre_px, radius_px, grey), got {blob!r}") from exc
+                raise ValueError(f"blobs[{i}] must be (centre_px, radius_px, grey), "
+                                 f"got {blob!r}") from exc
             centre = _check_finite_pair(f"blobs[{i}] centre_px", centre)
             radius, grey = float(radius), float(grey)
             if not (math.isfinite(radius) and radius > 0):
@@ -335,11 +341,13 @@ class RigRenderer:
         # Plane origin projects (with distortion) onto base_px.
         ideal_xy = cam.pixels_to_normalized(np.asarray(cfg.base_px))[0]
         ideal_px = (cam.fx_px * ideal_xy[0] + cam.cx_px, cam.fy_px * ideal_xy[1] + cam.cy_px)
-        self.pose: PlanePose = PlanePose.facing_camera(cfg.distance_m, ideal_px, cam, cfg.plane_tilt_deg)
+        self.pose: PlanePose = PlanePose.facing_camera(cfg.distance_m, ideal_px, cam,
+                                                       cfg.plane_tilt_deg)
         coords = plane_coordinates(cam, self.pose)
         valid = np.isfinite(coords[..., 0])
         if not valid.any():
-            raise ValueError("plane_tilt_deg/distance_m: the bending plane is not visible to the camera")
+            raise ValueError("plane_tilt_deg/distance_m: the bending plane is not visible to the "
+                             "camera")
 
         # Per-pixel footprint on the plane: sqrt|det d(X,Y)/d(u,v)| (metres per pixel).
         x_m, y_m = coords[..., 0], coords[..., 1]
@@ -365,7 +373,8 @@ class RigRenderer:
         self._use_dt_labels = _dt_labels_row_major()
         xv, yv = x_m[valid], y_m[valid]
         margin = 20 * median_fp
-        self._footprint_rect = (xv.min() - margin, xv.max() + margin, yv.min() - margin, yv.max() + margin)
+        self._footprint_rect = (xv.min() - margin, xv.max() + margin,
+                                yv.min() - margin, yv.max() + margin)
         self._mask = np.zeros((h, w), dtype=np.uint8)
 
         # Camera-space gain (vignetting) and helper grids.
@@ -389,7 +398,8 @@ class RigRenderer:
             self._sheath_roi = None
             self._sheath_alpha = None
         logger.debug(
-            "RigRenderer: footprint %.1f um/px (min %.1f), shaft band half-width %.1f px, dt labels %s",
+            "RigRenderer: footprint %.1f um/px (min %.1f), shaft band half-width %.1f px, "
+            "dt labels %s",
             median_fp * 1e6, fp_min * 1e6, self._band_half_px, self._use_dt_labels,
         )
 
@@ -407,7 +417,8 @@ class RigRenderer:
             gr = int(math.ceil(h / cell)) + 3
             gc = int(math.ceil(w / cell)) + 3
             coarse = rng.standard_normal((gr, gc)).astype(np.float32)
-            tex = cv2.resize(coarse, (int(gc * cell), int(gr * cell)), interpolation=cv2.INTER_CUBIC)[:h, :w]
+            tex = cv2.resize(coarse, (int(gc * cell), int(gr * cell)),
+                             interpolation=cv2.INTER_CUBIC)[:h, :w]
             tex = cv2.GaussianBlur(tex, (0, 0), sigmaX=cell / 4)
             tex = (tex - tex.mean()) / (tex.std() + 1e-12)
             bg = bg + cfg.background_texture_std * tex
@@ -415,7 +426,8 @@ class RigRenderer:
         # Holder block just left of the base (the sheath, composited later, lies on top of it).
         hx1 = -cfg.holder_gap_m
         hcx = hx1 - cfg.holder_length_m / 2
-        d = np.maximum(np.abs(self._x - hcx) - cfg.holder_length_m / 2, np.abs(self._y) - cfg.holder_height_m / 2)
+        d = np.maximum(np.abs(self._x - hcx) - cfg.holder_length_m / 2,
+                       np.abs(self._y) - cfg.holder_height_m / 2)
         a = _ramp(d, self._inv_w).astype(np.float32)
         img += (np.float32(cfg.holder_grey) - img) * a
         return img
@@ -428,8 +440,10 @@ class RigRenderer:
         if x0 >= x1 or y0 >= y1:
             return None
         t = np.linspace(0.0, 1.0, 33)
-        xs = np.concatenate([x0 + (x1 - x0) * t, np.full_like(t, x1), x1 - (x1 - x0) * t, np.full_like(t, x0)])
-        ys = np.concatenate([np.full_like(t, y0), y0 + (y1 - y0) * t, np.full_like(t, y1), y1 - (y1 - y0) * t])
+        xs = np.concatenate([x0 + (x1 - x0) * t, np.full_like(t, x1),
+                             x1 - (x1 - x0) * t, np.full_like(t, x0)])
+        ys = np.concatenate([np.full_like(t, y0), y0 + (y1 - y0) * t,
+                             np.full_like(t, y1), y1 - (y1 - y0) * t])
         uv = self.project_plane_px(np.stack([xs, ys], axis=-1))
         if not np.isfinite(uv).any():
             return None

@@ -32,9 +32,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from cflab.vision.aruco import aruco_dictionary
-
 from cflab.camera import CameraModel, PlanePose, plane_coordinates
+from cflab.vision.aruco import aruco_dictionary
 
 __all__ = [
     "PlanarPattern",
@@ -82,9 +81,11 @@ class PlanarPattern:
         if vals.ndim != 2 or vals.size == 0:
             raise ValueError(f"values must be a non-empty 2-D array, got shape {vals.shape}")
         if ex.shape != (vals.shape[1] + 1,) or not np.all(np.diff(ex) > 0):
-            raise ValueError(f"edges_x_m must be {vals.shape[1] + 1} increasing boundaries, got {ex.shape}")
+            raise ValueError(f"edges_x_m must be {vals.shape[1] + 1} increasing boundaries, "
+                             f"got {ex.shape}")
         if ey.shape != (vals.shape[0] + 1,) or not np.all(np.diff(ey) > 0):
-            raise ValueError(f"edges_y_m must be {vals.shape[0] + 1} increasing boundaries, got {ey.shape}")
+            raise ValueError(f"edges_y_m must be {vals.shape[0] + 1} increasing boundaries, "
+                             f"got {ey.shape}")
         if not math.isfinite(self.outside_grey):
             raise ValueError(f"outside_grey must be finite, got {self.outside_grey!r}")
         padded = np.pad(vals, 1, constant_values=float(self.outside_grey))
@@ -170,8 +171,8 @@ class ChessboardSpec:
 
     def __post_init__(self) -> None:
         ps = tuple(self.pattern_size)
-        if len(ps) != 2 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 2
-                                   for v in ps):
+        if len(ps) != 2 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+                                   and v >= 2 for v in ps):
             raise ValueError(f"pattern_size must be two integers >= 2, got {self.pattern_size!r}")
         object.__setattr__(self, "pattern_size", (int(ps[0]), int(ps[1])))
         if not (math.isfinite(self.square_size_m) and self.square_size_m > 0):
@@ -237,7 +238,8 @@ class CharucoSpec:
 
     def __post_init__(self) -> None:
         if self.marker_size_m >= self.square_size_m or self.marker_size_m <= 0:
-            raise ValueError(f"marker_size_m must be in (0, square_size_m), got {self.marker_size_m!r}")
+            raise ValueError("marker_size_m must be in (0, square_size_m), "
+                             f"got {self.marker_size_m!r}")
         aruco_dictionary(self.dictionary)
 
     def board(self) -> cv2.aruco.CharucoBoard:
@@ -271,7 +273,8 @@ def _jacobian(coords: np.ndarray) -> tuple[np.ndarray, ...]:
 
 def render_pattern(camera: CameraModel, pose: PlanePose, pattern: PlanarPattern,
                    rng: np.random.Generator | None = None, *, noise_std: float = 2.0,
-                   vignetting: float = 0.1, supersample: int = 3, blur_sigma_px: float = 0.0) -> np.ndarray:
+                   vignetting: float = 0.1, supersample: int = 3,
+                   blur_sigma_px: float = 0.0) -> np.ndarray:
     """Ray-cast a planar pattern through the camera (with distortion) into an 8-bit image.
 
     Parameters
@@ -316,7 +319,8 @@ def render_pattern(camera: CameraModel, pose: PlanePose, pattern: PlanarPattern,
     # backdrop.
     xmin, xmax, ymin, ymax = pattern.extent_m
     reach_x, reach_y = 4.0 * n * half_x, 4.0 * n * half_y
-    roi = ((x0 >= xmin - reach_x) & (x0 <= xmax + reach_x) & (y0 >= ymin - reach_y) & (y0 <= ymax + reach_y))
+    roi = ((x0 >= xmin - reach_x) & (x0 <= xmax + reach_x)
+           & (y0 >= ymin - reach_y) & (y0 <= ymax + reach_y))
     img = np.full(x0.shape, float(pattern.outside_grey))
     if roi.any():
         xs, ys, hx, hy = x0[roi], y0[roi], half_x[roi], half_y[roi]
@@ -347,18 +351,21 @@ def _rotation(tilt_x_deg: float, tilt_y_deg: float, roll_deg: float) -> np.ndarr
     return rx @ ry @ rz
 
 
-def _board_pose(camera: CameraModel, centre_m: np.ndarray, distance_m: float, centre_px: tuple[float, float],
-                tilt_x_deg: float, tilt_y_deg: float, roll_deg: float) -> PlanePose:
+def _board_pose(camera: CameraModel, centre_m: np.ndarray, distance_m: float,
+                centre_px: tuple[float, float], tilt_x_deg: float, tilt_y_deg: float,
+                roll_deg: float) -> PlanePose:
     rot = _rotation(tilt_x_deg, tilt_y_deg, roll_deg)
-    ray = np.array([(centre_px[0] - camera.cx_px) / camera.fx_px, (centre_px[1] - camera.cy_px) / camera.fy_px, 1.0])
+    ray = np.array([(centre_px[0] - camera.cx_px) / camera.fx_px,
+                    (centre_px[1] - camera.cy_px) / camera.fy_px, 1.0])
     origin = distance_m * ray - rot[:, :2] @ centre_m
     return PlanePose(rotation=rot, origin_m=origin)
 
 
 def random_board_poses(camera: CameraModel, board: ChessboardSpec | CharucoSpec, n_views: int,
                        rng: np.random.Generator, *, max_tilt_deg: float = 40.0,
-                       distance_range_m: tuple[float, float] = (0.3, 0.75), max_roll_deg: float = 20.0,
-                       border_px: float = 3.0, max_tries: int = 20000) -> list[PlanePose]:
+                       distance_range_m: tuple[float, float] = (0.3, 0.75),
+                       max_roll_deg: float = 20.0, border_px: float = 3.0,
+                       max_tries: int = 20000) -> list[PlanePose]:
     """Varied poses in which the whole board (with its margin) is visible.
 
     Each pose draws a distance (uniform in ``distance_range_m``), tilts about the plane X and Y
@@ -397,7 +404,8 @@ def random_board_poses(camera: CameraModel, board: ChessboardSpec | CharucoSpec,
     if not (0 < lo <= hi):
         raise ValueError(f"distance_range_m must be 0 < min <= max, got {distance_range_m!r}")
     pattern = board.pattern()
-    centre = board.centre_m if isinstance(board, ChessboardSpec) else np.array(pattern.extent_m)[[1, 3]] / 2
+    centre = (board.centre_m if isinstance(board, ChessboardSpec)
+              else np.array(pattern.extent_m)[[1, 3]] / 2)
     outline = pattern.outline_m()
     # Densify the outline so that distortion bulges between its corners are caught as well.
     t = np.linspace(0, 1, 9)[:-1, None]
@@ -409,7 +417,8 @@ def random_board_poses(camera: CameraModel, board: ChessboardSpec | CharucoSpec,
         if np.any(pts[:, 2] <= 0.05):
             return False
         uv = camera.project(pts)
-        return bool(np.all(np.isfinite(uv)) and uv[:, 0].min() >= border_px and uv[:, 0].max() <= w - 1 - border_px
+        return bool(np.all(np.isfinite(uv))
+                    and uv[:, 0].min() >= border_px and uv[:, 0].max() <= w - 1 - border_px
                     and uv[:, 1].min() >= border_px and uv[:, 1].max() <= h - 1 - border_px)
 
     # Placement targets cycle through the 4 image corners, the 4 edge midpoints and the centre:
@@ -420,8 +429,9 @@ def random_board_poses(camera: CameraModel, board: ChessboardSpec | CharucoSpec,
     while len(poses) < n_views:
         tries += 1
         if tries > max_tries:
-            raise ValueError(f"random_board_poses: only {len(poses)} of {n_views} visible poses after "
-                             f"{max_tries} draws; reduce the board or widen distance_range_m")
+            raise ValueError(f"random_board_poses: only {len(poses)} of {n_views} visible poses "
+                             f"after {max_tries} draws; reduce the board or widen "
+                             "distance_range_m")
         d = rng.uniform(lo, hi)
         tx, ty = rng.uniform(-max_tilt_deg, max_tilt_deg, 2)
         if max(abs(tx), abs(ty)) < max_tilt_deg / 3:
@@ -438,7 +448,8 @@ def random_board_poses(camera: CameraModel, board: ChessboardSpec | CharucoSpec,
         else:
             for _ in range(12):
                 f = 0.5 * (lo_f + hi_f)
-                if visible(_board_pose(camera, centre, d, tuple(mid + f * (target - mid)), tx, ty, roll)):
+                if visible(_board_pose(camera, centre, d, tuple(mid + f * (target - mid)),
+                                       tx, ty, roll)):
                     lo_f = f
                 else:
                     hi_f = f
@@ -450,7 +461,8 @@ def random_board_poses(camera: CameraModel, board: ChessboardSpec | CharucoSpec,
 
 def render_chessboard_views(camera: CameraModel | None = None, board: ChessboardSpec | None = None,
                             n_views: int = 20, seed: int = 0, *, noise_std: float = 2.0,
-                            supersample: int = 3, **pose_kwargs) -> tuple[list[np.ndarray], list[PlanePose]]:
+                            supersample: int = 3,
+                            **pose_kwargs) -> tuple[list[np.ndarray], list[PlanePose]]:
     """Render ``n_views`` chessboard views in random visible poses (seeded).
 
     Parameters
@@ -512,11 +524,13 @@ class MarkerScene:
     tilt_deg: float = field(default=0.0)
 
 
-def render_marker_scene(camera: CameraModel | None = None, *, tilt_deg: tuple[float, float] = (0.0, 0.0),
+def render_marker_scene(camera: CameraModel | None = None, *,
+                        tilt_deg: tuple[float, float] = (0.0, 0.0),
                         marker_ids: tuple[int, ...] = (0, 1, 2, 3), marker_length_m: float = 0.02,
                         spacing_m: float = 0.035, distance_m: float = 0.152,
                         centre_px: tuple[float, float] | None = None,
-                        dictionary: str | int = "DICT_4X4_50", rng: np.random.Generator | None = None,
+                        dictionary: str | int = "DICT_4X4_50",
+                        rng: np.random.Generator | None = None,
                         noise_std: float = 2.0, supersample: int = 3, backdrop_grey: float = 150.0,
                         white_grey: float = 215.0, black_grey: float = 30.0) -> MarkerScene:
     """Render ArUco markers printed in the bending plane, the plane tilted by ``tilt_deg``.
@@ -560,7 +574,8 @@ def render_marker_scene(camera: CameraModel | None = None, *, tilt_deg: tuple[fl
     ncol = min(2, len(ids))
     nrow = math.ceil(len(ids) / ncol)
     if spacing_m < marker_length_m + 2 * bit:
-        raise ValueError(f"spacing_m={spacing_m} leaves no quiet zone between markers of {marker_length_m} m")
+        raise ValueError(f"spacing_m={spacing_m} leaves no quiet zone between markers of "
+                         f"{marker_length_m} m")
     # Cell grid: one column of cells per bit; the card spans the marker grid plus one quiet bit.
     cells_per_pitch = spacing_m / bit
     k = round(cells_per_pitch)

@@ -16,10 +16,9 @@ import numpy as np
 
 from cflab.config import RigConfig
 from cflab.devices import ResumePoint, Rig
-from cflab.camera import CameraModel
 from cflab.sim.catheter import ContactFace, ContactState, RodContactSolver
-from cflab.sim.twin_devices import SimClock, TwinCamera, TwinForceSensor, TwinStage
 from cflab.sim.render import RigRenderer, SceneConfig
+from cflab.sim.twin_devices import SimClock, TwinCamera, TwinForceSensor, TwinStage
 
 __all__ = ["UniplanarTwin", "open_twin_rig", "scene_config"]
 

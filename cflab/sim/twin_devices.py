@@ -14,7 +14,12 @@ import numpy as np
 
 from cflab.config import SensorConfig, StageConfig
 from cflab.devices import ForceReading, TravelLimitError
-from cflab.devices.ftsensor import FTCalibration, gauges_to_wrench, quantize_volts, synthetic_mini40_calibration
+from cflab.devices.ftsensor import (
+    FTCalibration,
+    gauges_to_wrench,
+    quantize_volts,
+    synthetic_mini40_calibration,
+)
 
 __all__ = ["SimClock", "TwinStage", "TwinForceSensor", "TwinCamera"]
 

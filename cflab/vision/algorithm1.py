@@ -57,6 +57,7 @@ from typing import NamedTuple
 
 import cv2
 import numpy as np
+
 from cflab._validation import as_grey, check_image
 from cflab.exceptions import CatheterNotFoundError
 

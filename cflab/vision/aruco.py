@@ -21,16 +21,17 @@ import numpy as np
 
 from cflab._validation import as_grey
 from cflab.camera import CameraModel
-from cflab.vision.calibration import CameraCalibration, camera_model_of
 from cflab.exceptions import MarkerNotFoundError
+from cflab.vision.calibration import CameraCalibration, camera_model_of
 
-__all__ = ["MarkerNotFoundError", "aruco_dictionary", "MarkerPose", "ParallelCheck", "detect_markers", "check_parallel",
-           "draw_parallel_check", "plot_parallel_checks"]
+__all__ = ["MarkerNotFoundError", "aruco_dictionary", "MarkerPose", "ParallelCheck",
+           "detect_markers", "check_parallel", "draw_parallel_check", "plot_parallel_checks"]
 
 logger = logging.getLogger(__name__)
 
 
-def aruco_dictionary(dictionary: str | int | cv2.aruco.Dictionary = "DICT_4X4_50") -> cv2.aruco.Dictionary:
+def aruco_dictionary(
+        dictionary: str | int | cv2.aruco.Dictionary = "DICT_4X4_50") -> cv2.aruco.Dictionary:
     """Return an OpenCV predefined ArUco dictionary.
 
     Parameters
@@ -44,7 +45,8 @@ def aruco_dictionary(dictionary: str | int | cv2.aruco.Dictionary = "DICT_4X4_50
     if isinstance(dictionary, str):
         const = getattr(cv2.aruco, dictionary, None)
         if not dictionary.startswith("DICT_") or not isinstance(const, int):
-            raise ValueError(f"dictionary must name a cv2.aruco predefined dictionary (e.g. 'DICT_4X4_50'), "
+            raise ValueError("dictionary must name a cv2.aruco predefined dictionary "
+                             "(e.g. 'DICT_4X4_50'), "
                              f"got {dictionary!r}")
         dictionary = const
     if isinstance(dictionary, bool) or not isinstance(dictionary, (int, np.integer)):
@@ -82,7 +84,8 @@ def detect_markers(image: np.ndarray, dictionary: str | int = "DICT_4X4_50",
     corners, ids, _ = detector.detectMarkers(as_grey(np.asarray(image)))
     if ids is None or len(ids) == 0:
         return np.zeros(0, dtype=int), []
-    return np.asarray(ids).reshape(-1).astype(int), [np.asarray(c, np.float64).reshape(4, 2) for c in corners]
+    return (np.asarray(ids).reshape(-1).astype(int),
+            [np.asarray(c, np.float64).reshape(4, 2) for c in corners])
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,7 +176,8 @@ class ParallelCheck:
 
         return pd.DataFrame({"marker_id": self.ids, "tilt_deg": self.tilts_deg,
                              "distance_m": np.linalg.norm(self.tvecs_m, axis=1),
-                             "reprojection_error_px": [m.reprojection_error_px for m in self.markers]})
+                             "reprojection_error_px": [m.reprojection_error_px
+                                                       for m in self.markers]})
 
     def summary(self) -> str:
         """One line: overall tilt, tolerance and verdict."""
@@ -182,7 +186,8 @@ class ParallelCheck:
                 f"(tolerance {self.tolerance_deg:g} deg, {len(self.markers)} marker(s))")
 
 
-def check_parallel(image: np.ndarray, calibration: CameraCalibration | CameraModel, marker_length_m: float,
+def check_parallel(image: np.ndarray, calibration: CameraCalibration | CameraModel,
+                   marker_length_m: float,
                    dictionary: str | int = "DICT_4X4_50", tolerance_deg: float = 1.0,
                    ids: tuple[int, ...] | None = None) -> ParallelCheck:
     """Check that the camera's optical axis is normal to the plane of the ArUco markers.
@@ -222,14 +227,17 @@ def check_parallel(image: np.ndarray, calibration: CameraCalibration | CameraMod
     if not keep:
         what = f"ids {sorted(ids)} of " if ids is not None else ""
         extra = f" (found other ids {found_ids.tolist()})" if len(found_ids) else ""
-        raise MarkerNotFoundError(f"no ArUco marker of {what}{dictionary} found in the image{extra}; check "
+        raise MarkerNotFoundError(f"no ArUco marker of {what}{dictionary} found in the image"
+                                  f"{extra}; check "
                                   "the dictionary, the lighting and that the markers are in view")
     half = marker_length_m / 2
-    obj = np.array([[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]], np.float64)
+    obj = np.array([[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]],
+                   np.float64)
     poses = []
     for i in keep:
         img_pts = corners[i]
-        n_sol, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img_pts, k, d, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        n_sol, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img_pts, k, d,
+                                                        flags=cv2.SOLVEPNP_IPPE_SQUARE)
         best = int(np.argmin(np.asarray(errs).reshape(-1))) if n_sol > 1 else 0
         rvec = np.asarray(rvecs[best], np.float64).reshape(3)
         tvec = np.asarray(tvecs[best], np.float64).reshape(3)
@@ -245,14 +253,15 @@ def check_parallel(image: np.ndarray, calibration: CameraCalibration | CameraMod
     mean_n = normals.mean(axis=0)
     mean_n /= np.linalg.norm(mean_n)
     overall = math.degrees(math.acos(min(1.0, abs(float(mean_n[2])))))
-    result = ParallelCheck(tuple(poses), overall, float(tolerance_deg), bool(overall <= tolerance_deg),
-                           float(marker_length_m))
+    result = ParallelCheck(tuple(poses), overall, float(tolerance_deg),
+                           bool(overall <= tolerance_deg), float(marker_length_m))
     logger.info(result.summary())
     return result
 
 
 def draw_parallel_check(image: np.ndarray, result: ParallelCheck,
-                        calibration: CameraCalibration | CameraModel, axis_length_m: float | None = None) -> np.ndarray:
+                        calibration: CameraCalibration | CameraModel,
+                        axis_length_m: float | None = None) -> np.ndarray:
     """Colour image with the detected markers, their axes (``cv2.drawFrameAxes``) and tilts.
 
     Parameters
@@ -272,12 +281,14 @@ def draw_parallel_check(image: np.ndarray, result: ParallelCheck,
     img = np.asarray(image)
     vis = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img.copy()
     length = axis_length_m or 0.6 * result.marker_length_m
-    cv2.aruco.drawDetectedMarkers(vis, [m.corners_px.reshape(1, 4, 2).astype(np.float32) for m in result.markers],
+    cv2.aruco.drawDetectedMarkers(vis, [m.corners_px.reshape(1, 4, 2).astype(np.float32)
+                                        for m in result.markers],
                                   result.ids.reshape(-1, 1))
     for m in result.markers:
         cv2.drawFrameAxes(vis, k, d, m.rvec, m.tvec_m, length, 2)
         org = tuple(int(v) for v in m.corners_px[3] + (0, 14))
-        cv2.putText(vis, f"{m.tilt_deg:.1f} deg", org, cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 255), 1, cv2.LINE_AA)
+        cv2.putText(vis, f"{m.tilt_deg:.1f} deg", org, cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                    (0, 0, 255), 1, cv2.LINE_AA)
     return vis
 
 
@@ -311,6 +322,7 @@ def plot_parallel_checks(images, results, calibration: CameraCalibration | Camer
         vis = draw_parallel_check(images[i], r, calibration)
         ax.imshow(cv2.cvtColor(vis, cv2.COLOR_BGR2RGB))
         t = f"true {true_tilts_deg[i]:.1f} deg, " if true_tilts_deg is not None else ""
-        ax.set_title(f"{t}measured {r.tilt_deg:.2f} deg ({'pass' if r.passed else 'fail'})", fontsize=9)
+        ax.set_title(f"{t}measured {r.tilt_deg:.2f} deg ({'pass' if r.passed else 'fail'})",
+                     fontsize=9)
     fig.tight_layout()
     return fig

@@ -95,7 +95,8 @@ def load_images(images: Sequence[str | Path | np.ndarray]) -> tuple[list[np.ndar
         the files that have it).
     """
     if isinstance(images, (str, Path, np.ndarray)):
-        raise CalibrationError("images must be a sequence of images or paths (wrap a single one in a list)")
+        raise CalibrationError("images must be a sequence of images or paths "
+                               "(wrap a single one in a list)")
     items = list(images)
     if not items:
         raise CalibrationError("no images given")
@@ -120,7 +121,8 @@ def load_images(images: Sequence[str | Path | np.ndarray]) -> tuple[list[np.ndar
         sizes.setdefault((g.shape[1], g.shape[0]), []).append(n)
     if len(sizes) > 1:
         desc = "; ".join(f"{w}x{h}: {', '.join(ns)}" for (w, h), ns in sizes.items())
-        raise CalibrationError(f"images have different sizes (all views must come from one camera mode): {desc}")
+        raise CalibrationError("images have different sizes (all views must come from one camera "
+                               f"mode): {desc}")
     return greys, names
 
 
@@ -174,7 +176,8 @@ class ChessboardDetection:
 
 
 def detect_chessboard(image: np.ndarray, pattern_size: tuple[int, int], *,
-                      window_factor: float = 0.3, fixed_half_window_px: int | None = None) -> ChessboardDetection:
+                      window_factor: float = 0.3,
+                      fixed_half_window_px: int | None = None) -> ChessboardDetection:
     """Find and sub-pixel refine the inner corners of a chessboard in one grey image.
 
     Parameters
@@ -197,7 +200,8 @@ def detect_chessboard(image: np.ndarray, pattern_size: tuple[int, int], *,
     if not ok or corners is None:
         return ChessboardDetection(False, None, 0)
     half = fixed_half_window_px or subpix_half_window_px(corners, pattern_size, window_factor)
-    refined = cv2.cornerSubPix(grey, corners.astype(np.float32), (half, half), (-1, -1), _SUBPIX_CRITERIA)
+    refined = cv2.cornerSubPix(grey, corners.astype(np.float32), (half, half), (-1, -1),
+                               _SUBPIX_CRITERIA)
     return ChessboardDetection(True, refined.reshape(-1, 2).astype(np.float64), int(half))
 
 
@@ -261,21 +265,24 @@ class CameraCalibration:
     def __post_init__(self) -> None:
         if not isinstance(self.camera, CameraModel):
             raise ValueError(f"camera must be a CameraModel, got {type(self.camera).__name__}")
-        if not (isinstance(self.rms_error_px, (int, float, np.floating)) and math.isfinite(self.rms_error_px)
-                and self.rms_error_px >= 0):
-            raise ValueError(f"rms_error_px must be a finite number >= 0, got {self.rms_error_px!r}")
+        if not (isinstance(self.rms_error_px, (int, float, np.floating))
+                and math.isfinite(self.rms_error_px) and self.rms_error_px >= 0):
+            raise ValueError("rms_error_px must be a finite number >= 0, "
+                             f"got {self.rms_error_px!r}")
         object.__setattr__(self, "rms_error_px", float(self.rms_error_px))
         pv = np.array(self.per_view_errors_px, dtype=np.float64).reshape(-1)
         pv.setflags(write=False)
         object.__setattr__(self, "per_view_errors_px", pv)
         used = tuple(str(v) for v in self.used_views)
         if used and len(used) != pv.size:
-            raise ValueError(f"used_views has {len(used)} names but per_view_errors_px has {pv.size} values")
+            raise ValueError(f"used_views has {len(used)} names but per_view_errors_px has "
+                             f"{pv.size} values")
         object.__setattr__(self, "used_views", used)
         try:
             rej = tuple((str(n), str(r)) for n, r in self.rejected_views)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"rejected_views must be (name, reason) pairs, got {self.rejected_views!r}") from exc
+            raise ValueError("rejected_views must be (name, reason) pairs, "
+                             f"got {self.rejected_views!r}") from exc
         object.__setattr__(self, "rejected_views", rej)
         ps = tuple(int(v) for v in self.pattern_size)
         if len(ps) != 2 or min(ps) < 2:
@@ -388,7 +395,8 @@ class CameraCalibration:
             _, ax = plt.subplots(figsize=(6, 3))
         names = [Path(n).stem for n in self.used_views] or [str(i) for i in range(self.n_views)]
         ax.bar(range(self.n_views), self.per_view_errors_px, color="C0")
-        ax.axhline(self.rms_error_px, color="C3", lw=1, label=f"overall RMS {self.rms_error_px:.3f} px")
+        ax.axhline(self.rms_error_px, color="C3", lw=1,
+                   label=f"overall RMS {self.rms_error_px:.3f} px")
         ax.set_xticks(range(self.n_views), names, rotation=90, fontsize=7)
         ax.set_ylabel("RMS reprojection error (px)")
         ax.legend(fontsize=8)
@@ -429,20 +437,23 @@ class CameraCalibration:
         if not isinstance(data, dict):
             raise ValueError(f"{source}: expected a JSON object, got {type(data).__name__}")
         if data.get("format", _FORMAT) != _FORMAT:
-            raise ValueError(f"{source}: field 'format' must be {_FORMAT!r}, got {data.get('format')!r}")
+            raise ValueError(f"{source}: field 'format' must be {_FORMAT!r}, "
+                             f"got {data.get('format')!r}")
         required = ("camera_matrix", "dist_coeffs", "image_size_px", "rms_error_px")
         missing = [k for k in required if k not in data]
         if missing:
             raise ValueError(f"{source}: missing field(s) {missing}")
-        known = set(required) | {"format", "version", "per_view_errors_px", "used_views", "rejected_views",
-                                 "pattern_size", "square_size_m", "rvecs", "tvecs"}
+        known = set(required) | {"format", "version", "per_view_errors_px", "used_views",
+                                 "rejected_views", "pattern_size", "square_size_m", "rvecs",
+                                 "tvecs"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"{source}: unknown field(s) {unknown}")
         kwargs = {k: data[k] for k in known - {"format", "version"} if k in data}
         if "rms_error_px" in kwargs and (isinstance(kwargs["rms_error_px"], bool)
                                          or not isinstance(kwargs["rms_error_px"], (int, float))):
-            raise ValueError(f"{source}: rms_error_px must be a number, got {kwargs['rms_error_px']!r}")
+            raise ValueError(f"{source}: rms_error_px must be a number, "
+                             f"got {kwargs['rms_error_px']!r}")
         try:
             return cls.from_opencv(**kwargs)
         except (ValueError, TypeError) as exc:
@@ -471,14 +482,18 @@ class CameraCalibration:
 
 def _calibrate(obj: np.ndarray, pts: list[np.ndarray], size: tuple[int, int], flags: int):
     criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-    out = cv2.calibrateCameraExtended([obj] * len(pts), [p.astype(np.float32).reshape(-1, 1, 2) for p in pts],
+    out = cv2.calibrateCameraExtended([obj] * len(pts),
+                                      [p.astype(np.float32).reshape(-1, 1, 2) for p in pts],
                                       size, None, None, flags=flags, criteria=criteria)
     rms, k, d, rvecs, tvecs, _, _, per_view = out
-    return float(rms), k, np.asarray(d).reshape(-1)[:5], rvecs, tvecs, np.asarray(per_view).reshape(-1)
+    return (float(rms), k, np.asarray(d).reshape(-1)[:5], rvecs, tvecs,
+            np.asarray(per_view).reshape(-1))
 
 
-def calibrate_chessboard(images: Sequence[str | Path | np.ndarray], pattern_size: tuple[int, int] = (9, 6),
-                         square_size_m: float = 0.025, *, min_views: int = 3, window_factor: float = 0.3,
+def calibrate_chessboard(images: Sequence[str | Path | np.ndarray],
+                         pattern_size: tuple[int, int] = (9, 6),
+                         square_size_m: float = 0.025, *, min_views: int = 3,
+                         window_factor: float = 0.3,
                          fixed_half_window_px: int | None = None, reject_outliers: bool = True,
                          outlier_factor: float = 3.0, outlier_min_px: float = 0.5,
                          flags: int = 0) -> CameraCalibration:
@@ -515,6 +530,18 @@ def calibrate_chessboard(images: Sequence[str | Path | np.ndarray], pattern_size
     CalibrationError
         Unreadable files, mixed sizes, or fewer than ``min_views`` views with the pattern
         (the message lists the files and why each was rejected).
+
+    Examples
+    --------
+    Calibrate from twin-rendered views of the 9 × 6 board (the twin's camera is the thesis's
+    C920, so the result recovers it by construction of the renderer):
+
+    >>> from cflab.sim.targets import render_chessboard_views
+    >>> from cflab.vision.calibration import calibrate_chessboard
+    >>> views, _ = render_chessboard_views(n_views=12, seed=0)
+    >>> cal = calibrate_chessboard(views, (9, 6), 0.025)
+    >>> cal.n_views, abs(cal.fx_px - 645.0) < 5.0, cal.rms_error_px < 0.5
+    (12, True, True)
     """
     if not (math.isfinite(square_size_m) and square_size_m > 0):
         raise ValueError(f"square_size_m must be > 0, got {square_size_m!r}")
@@ -531,18 +558,21 @@ def calibrate_chessboard(images: Sequence[str | Path | np.ndarray], pattern_size
 
     used_names, used_pts, rejected = [], [], []
     for g, n in zip(greys, names):
-        det = detect_chessboard(g, ps, window_factor=window_factor, fixed_half_window_px=fixed_half_window_px)
+        det = detect_chessboard(g, ps, window_factor=window_factor,
+                                fixed_half_window_px=fixed_half_window_px)
         if det.found:
             used_names.append(n)
             used_pts.append(det.corners_px)
-            logger.debug("%s: %d corners, subpix half-window %d px", n, len(det.corners_px), det.half_window_px)
+            logger.debug("%s: %d corners, subpix half-window %d px", n, len(det.corners_px),
+                         det.half_window_px)
         else:
             rejected.append((n, f"{nx}x{ny} chessboard not found"))
             logger.info("%s: chessboard %dx%d not found", n, nx, ny)
 
     def too_few(msg: str) -> CalibrationError:
         rej = "; ".join(f"{n}: {r}" for n, r in rejected) or "none"
-        return CalibrationError(f"{msg}: {len(used_names)} usable view(s) ({', '.join(used_names) or 'none'}), "
+        return CalibrationError(f"{msg}: {len(used_names)} usable view(s) "
+                                f"({', '.join(used_names) or 'none'}), "
                                 f"need at least {min_views}. Rejected: {rej}")
 
     if not used_names:
@@ -612,7 +642,8 @@ def undistort(image: np.ndarray, calibration: CameraCalibration | CameraModel) -
     return cv2.undistort(img, k, d, None, k)
 
 
-def undistort_points(points_px: np.ndarray, calibration: CameraCalibration | CameraModel) -> np.ndarray:
+def undistort_points(points_px: np.ndarray,
+                     calibration: CameraCalibration | CameraModel) -> np.ndarray:
     """Map distorted pixel coordinates to ideal (undistorted) pixel coordinates.
 
     Parameters
@@ -637,11 +668,13 @@ def undistort_points(points_px: np.ndarray, calibration: CameraCalibration | Cam
     return out.reshape(-1, 2)
 
 
-def draw_chessboard(image: np.ndarray, corners_px: np.ndarray, pattern_size: tuple[int, int]) -> np.ndarray:
+def draw_chessboard(image: np.ndarray, corners_px: np.ndarray,
+                    pattern_size: tuple[int, int]) -> np.ndarray:
     """Colour copy of ``image`` with the detected corners drawn (``cv2.drawChessboardCorners``)."""
     img = np.asarray(image)
     vis = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img.copy()
-    cv2.drawChessboardCorners(vis, tuple(pattern_size), np.asarray(corners_px, np.float32).reshape(-1, 1, 2), True)
+    cv2.drawChessboardCorners(vis, tuple(pattern_size),
+                              np.asarray(corners_px, np.float32).reshape(-1, 1, 2), True)
     return vis
 
 
@@ -649,8 +682,8 @@ def draw_chessboard(image: np.ndarray, corners_px: np.ndarray, pattern_size: tup
 # figures
 
 
-def plot_detected_corners(images: Sequence[np.ndarray], calibration: CameraCalibration, n_views: int = 4,
-                          titles: Sequence[str] | None = None):
+def plot_detected_corners(images: Sequence[np.ndarray], calibration: CameraCalibration,
+                          n_views: int = 4, titles: Sequence[str] | None = None):
     """Figure (Fig 2.4 style): detected chessboard corners on the first ``n_views`` used views.
 
     Parameters
@@ -671,7 +704,8 @@ def plot_detected_corners(images: Sequence[np.ndarray], calibration: CameraCalib
     import matplotlib.pyplot as plt
 
     if calibration.image_points_px is None:
-        raise ValueError("calibration has no image_points_px (a loaded calibration has none; recalibrate)")
+        raise ValueError("calibration has no image_points_px "
+                         "(a loaded calibration has none; recalibrate)")
     n = min(n_views, len(images), calibration.n_views)
     cols = min(n, 3)
     rows = math.ceil(n / cols)
@@ -688,7 +722,8 @@ def plot_detected_corners(images: Sequence[np.ndarray], calibration: CameraCalib
     return fig
 
 
-def plot_undistortion(image: np.ndarray, calibration: CameraCalibration | CameraModel, title: str = ""):
+def plot_undistortion(image: np.ndarray, calibration: CameraCalibration | CameraModel,
+                      title: str = ""):
     """Before/after figure: raw image and :func:`undistort` output, with a straight-line grid.
 
     Returns

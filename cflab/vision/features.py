@@ -256,7 +256,9 @@ class FeatureSettings:
         return points_to_vector(self.points(image, calibration), n, self.fill)
 
     def _undistort(self, pts: np.ndarray, calibration: Any) -> np.ndarray:
-        from cflab.vision import calibration as calib  # lazy: optional dependency on the calibration module
+        from cflab.vision import (
+            calibration as calib,  # lazy: optional dependency on the calibration module
+        )
 
         if calibration is None:
             calibration = _load_calibration(self.calibration_path)

@@ -10,8 +10,17 @@ import os
 
 import pytest
 
-from .simboard import (APT_LINE, F_CPU_HZ, PORTB, PORTD, BuildError, FirmwareBuild, SimBoard,  # noqa: F401
-                       build_firmware, missing_tools)
+from .simboard import (  # noqa: F401
+    APT_LINE,
+    F_CPU_HZ,
+    PORTB,
+    PORTD,
+    BuildError,
+    FirmwareBuild,
+    SimBoard,
+    build_firmware,
+    missing_tools,
+)
 
 
 def _unavailable(msg: str):

@@ -13,14 +13,14 @@ import time
 import pytest
 import serial
 
+from cflab.config import SerialPortConfig
 from cflab.devices import TravelLimitError
 from cflab.hardware import protocol as P
 from cflab.hardware.protocol import ErrorCode
-from cflab.config import SerialPortConfig
 from cflab.hardware.serial_link import DeviceErrorCode, DeviceTravelLimitError, SerialLink
 
-from .simboard import F_CPU_HZ, PORTB, PORTD, SimBoard
 from .fuzzcases import ModelState, make_case
+from .simboard import F_CPU_HZ, PORTB, PORTD, SimBoard
 
 pytestmark = pytest.mark.firmware
 

@@ -12,14 +12,9 @@ import select
 import threading
 import time
 import tty
-import types
 from dataclasses import dataclass, field
-from typing import Callable
-
-import numpy as np
 
 from cflab.hardware.emulators._pty import PtyDevice
-from cflab.devices.ftsensor import FTCalibration, quantize_volts
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +58,8 @@ def _unstuff(body: bytes) -> bytes:
     i = 0
     while i < len(body):
         out.append(body[i])
-        if len(out) >= 3 and out[-3:] == b"\xff\xff\xfd" and i + 1 < len(body) and body[i + 1] == 0xFD:
+        if (len(out) >= 3 and out[-3:] == b"\xff\xff\xfd" and i + 1 < len(body)
+                and body[i + 1] == 0xFD):
             i += 1  # drop the stuffed byte
         i += 1
     return bytes(out)
@@ -182,12 +178,14 @@ class EmulatedDynamixel(PtyDevice):
             if s.faults.hardware_error:
                 t[ADDR_HARDWARE_ERROR_STATUS] = s.faults.hardware_error & 0xFF
                 t[ADDR_TORQUE_ENABLE] = 0
-            goal = int.from_bytes(t[ADDR_GOAL_POSITION:ADDR_GOAL_POSITION + 4], "little", signed=True)
+            goal = int.from_bytes(t[ADDR_GOAL_POSITION:ADDR_GOAL_POSITION + 4], "little",
+                                  signed=True)
             if t[ADDR_TORQUE_ENABLE]:
                 step = self.speed_ticks_s * dt
                 s.position += max(-step, min(step, goal - s.position))
             pos = int(round(s.position))
-            t[ADDR_PRESENT_POSITION:ADDR_PRESENT_POSITION + 4] = pos.to_bytes(4, "little", signed=True)
+            t[ADDR_PRESENT_POSITION:ADDR_PRESENT_POSITION + 4] = pos.to_bytes(4, "little",
+                                                                              signed=True)
             t[ADDR_MOVING] = int(t[ADDR_TORQUE_ENABLE] and abs(goal - s.position) > 0.5)
 
     def _run(self) -> None:
@@ -289,8 +287,10 @@ class EmulatedDynamixel(PtyDevice):
                 return
             if addr == ADDR_GOAL_POSITION and len(data) == 4:
                 goal = int.from_bytes(data, "little", signed=True)
-                lo = int.from_bytes(t[ADDR_MIN_POSITION_LIMIT:ADDR_MIN_POSITION_LIMIT + 4], "little")
-                hi = int.from_bytes(t[ADDR_MAX_POSITION_LIMIT:ADDR_MAX_POSITION_LIMIT + 4], "little")
+                lo = int.from_bytes(t[ADDR_MIN_POSITION_LIMIT:ADDR_MIN_POSITION_LIMIT + 4],
+                                    "little")
+                hi = int.from_bytes(t[ADDR_MAX_POSITION_LIMIT:ADDR_MAX_POSITION_LIMIT + 4],
+                                    "little")
                 if not lo <= goal <= hi:
                     self._status(dxl_id, ERR_DATA_LIMIT)
                     return

@@ -9,22 +9,15 @@ bridge offsets, noise and 16-bit quantisation like the twin.
 from __future__ import annotations
 
 import logging
-import os
-import select
-import threading
 import time
-import tty
 import types
-from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
-from cflab.hardware.emulators._pty import PtyDevice
 from cflab.devices.ftsensor import FTCalibration, quantize_volts
 
-__all__ = ["FakeNidaqmx", "FakeTask", "twin_backed_volts", "EmulatedDynamixel", "ServoFaults",
-           "dxl_crc16"]
+__all__ = ["FakeNidaqmx", "FakeTask", "twin_backed_volts"]
 
 log = logging.getLogger(__name__)
 
@@ -132,7 +125,8 @@ class _Channels:
         if ch not in valid:
             raise _ERRORS.DaqError(
                 "Physical channel specified does not exist on this device.\n\n"
-                f"Physical Channel Name: {ch}\nDevice: {dev}", ERR_PHYSICAL_CHAN_DOES_NOT_EXIST, t.name)
+                f"Physical Channel Name: {ch}\nDevice: {dev}", ERR_PHYSICAL_CHAN_DOES_NOT_EXIST,
+                t.name)
         if not (-10.0 <= min_val < max_val <= 10.0):
             raise _ERRORS.DaqError(f"Requested value is not a supported value for this property "
                                    f"(min_val={min_val}, max_val={max_val}).",
@@ -150,8 +144,8 @@ class _Timing:
         t = self._task
         t._check_open()
         if not rate > 0 or rate * len(t.channels) > t._module.max_aggregate_rate_hz:
-            raise _ERRORS.DaqError(f"Sample rate {rate} Hz x {len(t.channels)} channels exceeds the "
-                                   "device's maximum.", ERR_INVALID_ATTRIBUTE_VALUE, t.name)
+            raise _ERRORS.DaqError(f"Sample rate {rate} Hz x {len(t.channels)} channels exceeds "
+                                   "the device's maximum.", ERR_INVALID_ATTRIBUTE_VALUE, t.name)
         t.rate_hz, t.sample_mode, t.samps_per_chan = float(rate), sample_mode, int(samps_per_chan)
 
 
@@ -175,7 +169,8 @@ class FakeTask:
 
     def _check_open(self) -> None:
         if self.closed:
-            raise _ERRORS.DaqError("Task specified is invalid or does not exist.", -200088, self.name)
+            raise _ERRORS.DaqError("Task specified is invalid or does not exist.", -200088,
+                                   self.name)
 
     def __enter__(self) -> "FakeTask":
         return self
@@ -213,7 +208,8 @@ class FakeTask:
         samples = np.asarray(m.volts_source(n), dtype=float).reshape(n, -1)
         k = len(self.channels)
         if samples.shape[1] < k:
-            raise _ERRORS.DaqError("volts source has fewer columns than channels", -200000, self.name)
+            raise _ERRORS.DaqError("volts source has fewer columns than channels", -200000,
+                                   self.name)
         data = samples[:, :k].T
         if number_of_samples_per_channel is None:
             return float(data[0, 0]) if k == 1 else [float(v) for v in data[:, 0]]

@@ -22,8 +22,8 @@ import tty
 from dataclasses import dataclass
 from typing import Callable
 
-from cflab.hardware.emulators._pty import PtyDevice
 from cflab.hardware import protocol as P
+from cflab.hardware.emulators._pty import PtyDevice
 from cflab.hardware.protocol import ErrorCode
 
 __all__ = ["EmulatedBoard", "BoardFaults"]

@@ -19,8 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from cflab.config import (CameraDeviceConfig, DaqConfig, HardwareConfig, RigConfig,
-                          SerialPortConfig, ServosConfig, StageConfig, save_config)
+from cflab.config import (
+    CameraDeviceConfig,
+    DaqConfig,
+    HardwareConfig,
+    RigConfig,
+    SerialPortConfig,
+    ServosConfig,
+    StageConfig,
+    save_config,
+)
 from cflab.devices import DeviceError, Rig
 from cflab.devices.ftsensor import synthetic_mini40_calibration
 from cflab.hardware.ati import write_ati_calibration
