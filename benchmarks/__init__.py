@@ -1,1 +1,2 @@
-"""cflab benchmarks, run by ``make bench``: medians (and ratios) measured side by side in one run."""
+"""cflab benchmarks, run by ``make bench``: medians (and ratios) measured side by side in one
+run."""

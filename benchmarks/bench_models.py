@@ -29,17 +29,20 @@ def run() -> list[Result]:
 
         x = est.features(frames[0])[None, :]
         out = [
-            measure("estimator: features only (Algorithm 1 fast, skip 10)", lambda: est.features(frame()), n=300),
+            measure("estimator: features only (Algorithm 1 fast, skip 10)",
+                    lambda: est.features(frame()), n=300),
             measure("estimator: network only, numpy path", lambda: est.predict_features(x), n=1000),
-            measure("estimator: per frame, features + numpy network", lambda: est.predict(frame()), n=300,
-                    remark="target < 1 ms"),
+            measure("estimator: per frame, features + numpy network",
+                    lambda: est.predict(frame()), n=300, remark="target < 1 ms"),
         ]
-        keras_row = measure("estimator: network only, Keras predict", lambda: est.predict_keras(x), n=30)
+        keras_row = measure("estimator: network only, Keras predict",
+                            lambda: est.predict_keras(x), n=30)
         ratio = keras_row.median_s / out[1].median_s
         keras_row.remark = f"Keras predict / numpy = {ratio:.0f}x"
         out.append(keras_row)
         diff = float(np.abs(est.predict_keras(x) - est.predict_features(x)).max())
-        out.append(Result("estimator: |numpy - Keras| max", diff, diff, 1, "check < 1e-5 N", unit="N"))
+        out.append(Result("estimator: |numpy - Keras| max", diff, diff, 1, "check < 1e-5 N",
+                          unit="N"))
         return out
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -29,8 +29,8 @@ import numpy as np
 from cflab.exceptions import ConfigError
 
 __all__ = ["check", "Constraint", "Real", "Integer", "Text", "Flag", "OneOf", "Vector",
-           "InstanceOf", "Optional", "Validated", "validate_fields", "check_value", "check_image", "as_grey",
-           "POSITIVE", "NONNEG", "FINITE"]
+           "InstanceOf", "Optional", "Validated", "validate_fields", "check_value", "check_image",
+           "as_grey", "POSITIVE", "NONNEG", "FINITE"]
 
 
 def check(cond: bool, name: str, msg: str, value: Any) -> None:

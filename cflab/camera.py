@@ -236,7 +236,8 @@ class CameraModel(Validated):
         xy = _as_points(xy, 2, "xy")
         if distort:
             xy = self.distort_normalized(xy)
-        return np.stack([self.fx_px * xy[:, 0] + self.cx_px, self.fy_px * xy[:, 1] + self.cy_px], axis=-1)
+        return np.stack([self.fx_px * xy[:, 0] + self.cx_px, self.fy_px * xy[:, 1] + self.cy_px],
+                        axis=-1)
 
     def pixels_to_normalized(self, uv_px: np.ndarray) -> np.ndarray:
         """Ideal normalized coordinates of the rays through (distorted) pixel positions.
@@ -252,7 +253,8 @@ class CameraModel(Validated):
             Undistorted normalized coordinates.
         """
         uv = _as_points(uv_px, 2, "uv_px")
-        xd = np.stack([(uv[:, 0] - self.cx_px) / self.fx_px, (uv[:, 1] - self.cy_px) / self.fy_px], axis=-1)
+        xd = np.stack([(uv[:, 0] - self.cx_px) / self.fx_px, (uv[:, 1] - self.cy_px) / self.fy_px],
+                      axis=-1)
         return self.undistort_normalized(xd)
 
     def project(self, points_cam_m: np.ndarray) -> np.ndarray:

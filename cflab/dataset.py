@@ -56,7 +56,8 @@ def _fmt(v: Any) -> str:
 
 
 def _image_size(path: Path) -> tuple[int, int] | None:
-    """(width, height) of a PNG from its header, or of any image OpenCV reads; None if unreadable."""
+    """(width, height) of a PNG from its header, or of any image OpenCV reads; None if
+    unreadable."""
     try:
         with open(path, "rb") as fh:
             head = fh.read(24)
@@ -210,7 +211,8 @@ def load_dataset(path: str | Path, *, check_images: bool = True) -> Dataset:
         vals = pd.to_numeric(table[col], errors="coerce")
         bad = table["index"][~np.isfinite(vals.to_numpy(dtype=float))].tolist()
         if bad:
-            raise DatasetError(f"{csv_path}: NaN, infinite or non-numeric {col} at index {_rows_str(bad)}")
+            raise DatasetError(f"{csv_path}: NaN, infinite or non-numeric {col} at index "
+                               f"{_rows_str(bad)}")
         table[col] = vals.astype(float)
     if table["image"].isna().any():
         bad = table["index"][table["image"].isna()].tolist()
@@ -284,7 +286,8 @@ class DatasetWriter:
         if meta_path.exists() or csv_path.exists():
             old = {}
             try:
-                old = json.loads(meta_path.read_text(encoding="utf-8")) if meta_path.exists() else {}
+                old = (json.loads(meta_path.read_text(encoding="utf-8")) if meta_path.exists()
+                       else {})
             except json.JSONDecodeError:
                 old = {"identity": "<unreadable meta.json>"}
             same = old.get("identity") == self.meta.get("identity")
@@ -335,7 +338,8 @@ class DatasetWriter:
                     os.fsync(fh.fileno())
             lines = raw.decode("utf-8").splitlines()
             if not lines or lines[0] + "\n" != header:
-                raise DatasetError(f"{csv_path}: header {lines[:1]} does not match {header.strip()!r}")
+                raise DatasetError(f"{csv_path}: header {lines[:1]} does not match "
+                                   f"{header.strip()!r}")
             rows = list(csv.reader(io.StringIO("\n".join(lines[1:]))))
             for k, row in enumerate(rows):
                 if len(row) != len(self.columns) or int(row[0]) != k:

@@ -170,7 +170,8 @@ def features_from_dataset(dataset: Dataset | str | Path, settings: FeatureSettin
         except CatheterNotFoundError as exc:
             idx = int(table["index"].iloc[i])
             if on_missing == "raise":
-                raise CatheterNotFoundError(f"{dataset.image_path(i)} (index {idx}): {exc}") from None
+                raise CatheterNotFoundError(f"{dataset.image_path(i)} (index {idx}): "
+                                            f"{exc}") from None
             skipped.append(idx)
             continue
         points.append(pts)

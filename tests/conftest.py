@@ -47,5 +47,6 @@ def guarded(estimator, estimator_data):
     from cflab.models.ood import fit_guard_for_estimator
 
     est = copy.copy(estimator)
-    fit_guard_for_estimator(est, estimator_data / "uniplanar", cache_dir=estimator_data / "processed")
+    fit_guard_for_estimator(est, estimator_data / "uniplanar",
+                            cache_dir=estimator_data / "processed")
     return est, estimator_data

@@ -54,7 +54,8 @@ GOOD = (FIX / "ati_FT99999.cal").read_text()
 @pytest.mark.parametrize("mutate, match", [
     (lambda s: s.replace("</FTSensor>", ""), r"not a well-formed XML"),
     (lambda s: s.replace("FTSensor", "Sensor"), r"<Sensor>: root element must be <FTSensor>"),
-    (lambda s: s.replace('NumGages="6"', 'NumGages="5"'), r"<FTSensor>: NumGages=5: the DAQ driver reads 6"),
+    (lambda s: s.replace('NumGages="6"', 'NumGages="5"'),
+     r"<FTSensor>: NumGages=5: the DAQ driver reads 6"),
     (lambda s: s.replace('NumGages="6"', ''), r"missing attribute 'NumGages'"),
     (lambda s: s.replace('<UserAxis Name="Tz"', '<UserAxis Name="Fx"'),
      r"<Calibration/UserAxis>: need exactly one UserAxis for each of"),
@@ -74,7 +75,8 @@ def test_wrong_channel_count_in_a_row(tmp_path):
     a = lines[i].index('values="') + len('values="')
     lines[i] = lines[i][:a] + lines[i][a:].split(" ", 1)[1]  # drop the first value: 5 gauges
     p = _write(tmp_path, "\n".join(lines))
-    with pytest.raises(ATICalibrationError, match=r'<UserAxis Name="Fy">: holds 5 values but .*NumGages=6'):
+    with pytest.raises(ATICalibrationError,
+                       match=r'<UserAxis Name="Fy">: holds 5 values but .*NumGages=6'):
         load_ati_calibration(p)
 
 
@@ -84,7 +86,8 @@ def test_missing_file_and_singular_matrix(tmp_path):
     lines = GOOD.splitlines()
     fx = next(line for line in lines if '<UserAxis Name="Fx"' in line)
     vals = fx.split('values="')[1].split('"')[0]
-    text = "\n".join(line if '<UserAxis Name="Fy"' not in line else line.split('values="')[0] + f'values="{vals}" max="20"/>'
+    text = "\n".join(line if '<UserAxis Name="Fy"' not in line
+                     else line.split('values="')[0] + f'values="{vals}" max="20"/>'
                      for line in lines)
     with pytest.raises(ATICalibrationError, match=r"Calibration/UserAxis.*singular"):
         load_ati_calibration(_write(tmp_path, text))

@@ -85,7 +85,8 @@ def test_noise_needs_rng_and_is_seeded():
 
 
 def test_marker_scene_is_decodable_and_not_mirrored():
-    sc = render_marker_scene(CAM, tilt_deg=(10, 0), marker_ids=(7, 3, 11), rng=np.random.default_rng(0))
+    sc = render_marker_scene(CAM, tilt_deg=(10, 0), marker_ids=(7, 3, 11),
+                             rng=np.random.default_rng(0))
     det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
     _, ids, _ = det.detectMarkers(sc.image)
     assert sorted(ids.ravel().tolist()) == [3, 7, 11]

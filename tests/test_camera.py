@@ -59,13 +59,15 @@ def test_undistort_inverts_distort_over_image(cam):
     # And the other way round, starting from distorted pixel positions.
     uv = _pixel_grid(cam).reshape(-1, 2)
     xd = (uv - [cam.cx_px, cam.cy_px]) / [cam.fx_px, cam.fy_px]
-    np.testing.assert_allclose(cam.distort_normalized(cam.undistort_normalized(xd)), xd, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(cam.distort_normalized(cam.undistort_normalized(xd)), xd, rtol=0,
+                               atol=1e-10)
 
 
 def test_newton_undistort_beats_cv2_default_iterations(cam):
     uv = _pixel_grid(cam).reshape(-1, 2)
     ours = cam.pixels_to_normalized(uv)
-    cv_default = cv2.undistortPoints(uv[:, None, :], cam.camera_matrix, cam.dist_coeffs).reshape(-1, 2)
+    cv_default = cv2.undistortPoints(uv[:, None, :], cam.camera_matrix,
+                                     cam.dist_coeffs).reshape(-1, 2)
     xd = (uv - [cam.cx_px, cam.cy_px]) / [cam.fx_px, cam.fy_px]
     err_ours = np.abs(cam.distort_normalized(ours) - xd).max()
     err_cv = np.abs(cam.distort_normalized(cv_default) - xd).max()

@@ -1,4 +1,5 @@
-"""Rig configuration: validation names the field; TOML/JSON round trips; file errors name the file."""
+"""Rig configuration: validation names the field; TOML/JSON round trips; file errors name the
+file."""
 
 from __future__ import annotations
 

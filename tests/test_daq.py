@@ -28,7 +28,8 @@ def test_stand_in_matches_the_real_nidaqmx_signatures():
     assert names(FakeTask.read) == names(Task.read)
     fake_chan = inspect.signature(FakeNidaqmx().Task().ai_channels.add_ai_voltage_chan).parameters
     for p in ("physical_channel", "terminal_config", "min_val", "max_val"):
-        assert p in inspect.signature(AIChannelCollection.add_ai_voltage_chan).parameters and p in fake_chan
+        assert (p in inspect.signature(AIChannelCollection.add_ai_voltage_chan).parameters
+                and p in fake_chan)
     real_t = inspect.signature(Timing.cfg_samp_clk_timing).parameters
     fake_t = inspect.signature(FakeNidaqmx().Task().timing.cfg_samp_clk_timing).parameters
     assert list(real_t)[1:] == list(fake_t)
@@ -107,7 +108,8 @@ def test_twin_backed_stand_in_recovers_the_wrench():
 @pytest.mark.parametrize("cfg, match", [
     (DaqConfig(calibration_file="x", channels=("ai0", "ai1", "ai2", "ai3", "ai4", "ai9")),
      r"add input Dev1/ai9: Physical channel specified does not exist.*-200170"),
-    (DaqConfig(calibration_file="x", device="Dev7"), r"add input Dev7/ai0: Device identifier is invalid.*-200220"),
+    (DaqConfig(calibration_file="x", device="Dev7"),
+     r"add input Dev7/ai0: Device identifier is invalid.*-200220"),
 ])
 def test_bad_physical_channel_is_a_named_error(cfg, match):
     fake = FakeNidaqmx()
@@ -130,7 +132,8 @@ def test_wrong_channel_count_in_the_data_is_a_named_error():
     fake = FakeNidaqmx(lambda n: np.zeros((n, 6)))
     s = DaqForceSensor(CFG, CAL, nidaqmx_module=fake)
     fake.tasks[0].channels.pop()  # the task now reads 5 channels
-    with pytest.raises(DaqDriverError, match=r"expected 6 channels x 5 samples, got data of shape \(5, 5\)"):
+    with pytest.raises(DaqDriverError,
+                       match=r"expected 6 channels x 5 samples, got data of shape \(5, 5\)"):
         s.read()
 
 

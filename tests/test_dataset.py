@@ -98,7 +98,8 @@ def test_nan_force_named(tmp_path):
 def test_mixed_sizes_named(tmp_path):
     root = _make(tmp_path)
     cv2.imwrite(str(root / "images" / "000004.png"), np.zeros((10, 20), np.uint8))
-    with pytest.raises(DatasetError, match=r"mixed image sizes: most are 64x48.*000004\.png.*20x10"):
+    with pytest.raises(DatasetError,
+                       match=r"mixed image sizes: most are 64x48.*000004\.png.*20x10"):
         load_dataset(root)
 
 
@@ -139,7 +140,8 @@ def test_writer_refuses_other_configuration(tmp_path):
     w.append(0, np.zeros((4, 4), np.uint8), {"fx_N": 0.0, "fy_N": 0.0})
     w.close()
     other = DatasetWriter(tmp_path / "w", {"identity": {"seed": 2}}, ["fx_N", "fy_N"])
-    with pytest.raises(DatasetError, match=r"different configuration \(seed: stored 1 vs requested 2\)"):
+    with pytest.raises(DatasetError,
+                       match=r"different configuration \(seed: stored 1 vs requested 2\)"):
         other.open(resume=True)
     same = DatasetWriter(tmp_path / "w", {"identity": {"seed": 1}}, ["fx_N", "fy_N"])
     with pytest.raises(DatasetError, match="already holds a data set"):

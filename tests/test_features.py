@@ -84,7 +84,8 @@ def test_fast_equals_reference_on_perturbed_frames(perturbed_frames, kw, engine)
                     with pytest.raises(CatheterNotFoundError):
                         algorithm1_points_fast(img, skip, thr, **kw)
                     continue
-                assert np.array_equal(ref, algorithm1_points_fast(img, skip, thr, **kw)), (k, skip, thr)
+                assert np.array_equal(ref, algorithm1_points_fast(img, skip, thr, **kw)), \
+                    (k, skip, thr)
 
 
 def test_bgr_input_gives_the_same_points(twin_dataset):
@@ -177,9 +178,9 @@ def test_feature_settings(twin_dataset):
         FeatureSettings().extract(img)
     with pytest.raises(ValueError, match="n_points"):
         FeatureSettings().dimension
-    for field, value in [("extractor", "sobel"), ("skip_px", 0), ("skip_px", 2.5), ("threshold", 300),
-                         ("n_points", 0), ("fill", "zero"), ("undistort", "yes"), ("on_miss", "x"),
-                         ("contrast", 1.5)]:
+    for field, value in [("extractor", "sobel"), ("skip_px", 0), ("skip_px", 2.5),
+                         ("threshold", 300), ("n_points", 0), ("fill", "zero"),
+                         ("undistort", "yes"), ("on_miss", "x"), ("contrast", 1.5)]:
         with pytest.raises(ValueError, match=f"FeatureSettings.{field}"):
             FeatureSettings(**{field: value})
     with pytest.raises(ValueError, match="unknown"):

@@ -1,4 +1,5 @@
-"""features_from_dataset: shapes, n_points resolution, content-keyed NPZ+JSON cache, missing frames."""
+"""features_from_dataset: shapes, n_points resolution, content-keyed NPZ+JSON cache, missing
+frames."""
 
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ def test_features_and_cache(ds_path, tmp_path):
     assert fs.settings.n_points == max(counts) and fs.X.shape == (30, 2 * max(counts))
     assert np.array_equal(fs.y_N, ds.forces_N) and np.array_equal(fs.y_true_N, ds.true_forces_N)
     assert np.array_equal(fs.index, np.arange(30)) and fs.fingerprint == ds.fingerprint()
-    assert np.array_equal(fs.X[5, : 2 * counts[5]], algorithm1_points(ds.read_image(5), 15, 100).ravel())
+    assert np.array_equal(fs.X[5, : 2 * counts[5]],
+                          algorithm1_points(ds.read_image(5), 15, 100).ravel())
     df = fs.to_pandas()
     assert list(df.columns[:3]) == ["index", "x0", "y0"] and "fx_true_N" in df and len(df) == 30
     files = sorted(p.name for p in tmp_path.iterdir())
@@ -43,7 +45,8 @@ def test_features_and_cache(ds_path, tmp_path):
         assert np.array_equal(z["X"], fs.X)
     again = features_from_dataset(ds, s, cache_dir=tmp_path, progress=False)
     assert again.from_cache and np.array_equal(again.X, fs.X) and again.settings == fs.settings
-    other = features_from_dataset(ds, FeatureSettings(skip_px=24), cache_dir=tmp_path, progress=False)
+    other = features_from_dataset(ds, FeatureSettings(skip_px=24), cache_dir=tmp_path,
+                                  progress=False)
     assert not other.from_cache and len(list(tmp_path.glob("*.npz"))) == 2
     fixed = features_from_dataset(ds_path, FeatureSettings(n_points=40, fill="resample"),
                                   cache_dir=None, progress=False)

@@ -84,7 +84,8 @@ def test_undistortion_matches_vision_undistort(video):
     from cflab.vision.calibration import undistort
 
     model = CameraModel(fx_px=645.0, fy_px=643.0, cx_px=330.0, cy_px=225.0,
-                        dist=(0.0372, -0.00811, -0.00427, 0.000751, -0.272), width_px=640, height_px=480)
+                        dist=(0.0372, -0.00811, -0.00427, 0.000751, -0.272), width_px=640,
+                        height_px=480)
     raw = OpenCVCamera(str(video)).grab()
     und = OpenCVCamera(str(video), calibration=model).grab()
     ref = undistort(raw, model)
@@ -150,4 +151,5 @@ def test_live_source_serves_the_latest_frame_never_a_stale_one(monkeypatch):
 def test_camera_config_with_a_bad_calibration_file_names_it(tmp_path, video):
     (tmp_path / "calibration.json").write_text("{not json")
     with pytest.raises(CameraError, match=r"calibration\.json: not valid JSON"):
-        open_camera(CameraDeviceConfig(path=str(video), calibration_file="calibration.json"), tmp_path)
+        open_camera(CameraDeviceConfig(path=str(video), calibration_file="calibration.json"),
+                    tmp_path)

@@ -59,9 +59,10 @@ def test_table_configurations_as_in_thesis():
     assert get_config(5).dropout and not get_config(5).batch_norm
     assert get_config(7).dropout and get_config(7).batch_norm
     assert all(c.method == "SVR" for c in TABLE_3_1[7:])
-    assert all(c.batch_size == 16 and c.epochs == 200 and c.learning_rate == 1e-3 and c.loss == "mae"
-               for c in TABLE_3_1 if c.method != "SVR")
-    assert CH4_ESTIMATOR.loss == "mse" and CH4_ESTIMATOR.early_stopping and CH4_ESTIMATOR.skip_px == 10
+    assert all(c.batch_size == 16 and c.epochs == 200 and c.learning_rate == 1e-3
+               and c.loss == "mae" for c in TABLE_3_1 if c.method != "SVR")
+    assert (CH4_ESTIMATOR.loss == "mse" and CH4_ESTIMATOR.early_stopping
+            and CH4_ESTIMATOR.skip_px == 10)
     assert len(CH4_ESTIMATOR.layers) == 2  # one hidden layer + outputs
     with pytest.raises(ValueError, match="no model configuration 11"):
         get_config(11)

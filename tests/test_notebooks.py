@@ -1,4 +1,5 @@
-"""Every numbered notebook executes headless in quick mode; a notebook that raises fails the suite."""
+"""Every numbered notebook executes headless in quick mode; a notebook that raises fails the
+suite."""
 
 from __future__ import annotations
 

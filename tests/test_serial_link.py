@@ -51,7 +51,8 @@ def test_config_validation_names_the_field():
 
 
 def test_stage_limits_in_steps():
-    assert stage_limits_steps(StageConfig()) == (-800, 6400)  # -5 mm and 40 mm at 6.25 µm per micro-step
+    # -5 mm and 40 mm at 6.25 µm per micro-step
+    assert stage_limits_steps(StageConfig()) == (-800, 6400)
 
 
 def test_views_implement_device_protocols(board):
@@ -226,7 +227,8 @@ def test_fuzz_reply_parser():
         elif mode == 2:
             data = base[:rng.randrange(len(base))]
         else:
-            data = P.frame(bytes(rng.choice(b"0123456789 OKER-ABC") for _ in range(rng.randint(1, 30))))
+            data = P.frame(bytes(rng.choice(b"0123456789 OKER-ABC")
+                                 for _ in range(rng.randint(1, 30))))
         try:
             P.parse_reply(data)
         except P.ReplyParseError:

@@ -57,7 +57,8 @@ def test_sensor_arithmetic_round_trip():
     cal = synthetic_mini40_calibration()
     w = np.array([0.3, -0.2, 0.1, 0.001, -0.002, 0.003])
     v = np.linalg.solve(cal.matrix, w)
-    np.testing.assert_allclose(gauges_to_wrench(v + 0.5, cal, bias_V=np.full(6, 0.5)), w, atol=1e-12)
+    np.testing.assert_allclose(gauges_to_wrench(v + 0.5, cal, bias_V=np.full(6, 0.5)), w,
+                               atol=1e-12)
     q = quantize_volts(np.array([0.0001, 9.9999, -12.0]), 16, 10.0)
     lsb = 20.0 / 65536
     np.testing.assert_allclose(q / lsb, np.round(q / lsb))
@@ -120,7 +121,8 @@ def test_frame_shows_bending():
 
 
 def test_friction_hysteresis_and_contact_states():
-    """Loading then unloading at the same stage positions: forces differ with friction, not without."""
+    """Loading then unloading at the same stage positions: forces differ with friction, not
+    without."""
 
     def cycle(mu):
         tw = UniplanarTwin(RigConfig(contact=ContactConfig(mu=mu)), seed=0)
@@ -151,7 +153,8 @@ def test_resume_replays_contact_history():
         a.stage.move_steps(d)
         steps.append(a.stage.position_steps)
     b = UniplanarTwin(RigConfig(), seed=4)
-    b.resume(ResumePoint(stage_steps=steps, samples_done=len(steps), t_s=a.clock.now_s(), tare=[0.0] * 6))
+    b.resume(ResumePoint(stage_steps=steps, samples_done=len(steps), t_s=a.clock.now_s(),
+                         tare=[0.0] * 6))
     assert b.state == a.state and np.array_equal(b.tip_force_N, a.tip_force_N)
     a.stage.move_steps(-3)
     b.stage.move_steps(-3)

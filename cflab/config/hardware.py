@@ -182,7 +182,8 @@ class DaqConfig(Validated):
         Multipliers from the transducer's Fx, Fy, Fz to the force on the tip in bending-plane
         axes (how the sensor is mounted). The thesis's mounting (and the twin's) needs none.
     driver : {"nidaqmx", "virtual"}
-        ``virtual``: the twin-backed DAQ stand-in of :mod:`cflab.hardware.virtual` (virtual bench).
+        ``virtual``: the twin-backed DAQ stand-in of the virtual bench
+        (:mod:`cflab.hardware.emulators.fake_nidaqmx`, provided by :func:`cflab.open_rig`).
     """
 
     _prefix = "hardware.daq"

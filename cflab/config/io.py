@@ -113,7 +113,8 @@ def load_config(path: str | Path, cls: type = RigConfig) -> Any:
         elif path.suffix.lower() == ".json":
             data = json.loads(raw)
         else:
-            raise ConfigError(f"{path}: unsupported config format {path.suffix!r} (use .toml or .json)")
+            raise ConfigError(f"{path}: unsupported config format {path.suffix!r} "
+                              "(use .toml or .json)")
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: not valid {path.suffix[1:].upper()}: {exc}") from None
     try:

@@ -104,7 +104,8 @@ class AdaptiveImagingConfig(Validated):
     Parameters
     ----------
     roll_speed_rad_per_s, knob_speed_rad_per_s : float
-        Servo profile speeds (Dynamixel XL430-W250: up to ≈ 6 rad/s no-load; the handle is rolled slowly, 0.25 rad/s assumed; knob 1 rad/s).
+        Servo profile speeds (Dynamixel XL430-W250: up to ≈ 6 rad/s no-load; the handle is rolled
+        slowly, 0.25 rad/s assumed; knob 1 rad/s).
     knob_tip_angle_per_rad : float
         Pre-bend tip angle of the unloaded distal shaft per knob-servo radian (assumed 1).
     em_position_noise_m, em_rotation_noise_rad : float

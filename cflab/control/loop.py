@@ -124,10 +124,12 @@ class SafetyConfig:
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"SafetyConfig.{n} must be an integer >= 0, got {v!r}")
         if not isinstance(self.ood_guard, bool):
-            raise ValueError(f"SafetyConfig.ood_guard must be True or False, got {self.ood_guard!r}")
+            raise ValueError("SafetyConfig.ood_guard must be True or False, "
+                             f"got {self.ood_guard!r}")
         if isinstance(self.ood_frames, bool) or not isinstance(self.ood_frames, int) \
                 or self.ood_frames < 1:
-            raise ValueError(f"SafetyConfig.ood_frames must be an integer >= 1, got {self.ood_frames!r}")
+            raise ValueError("SafetyConfig.ood_frames must be an integer >= 1, "
+                             f"got {self.ood_frames!r}")
         if self.max_reference_N is not None and not (self.max_reference_N > 0):
             raise ValueError(f"SafetyConfig.max_reference_N must be > 0 or None, "
                              f"got {self.max_reference_N!r}")

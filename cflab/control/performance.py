@@ -40,8 +40,8 @@ def step_metrics(t_s, y_N, final_N: float, *, t_step_s: float = 0.0,
         return {"rise_time_s": float("nan"), "overshoot_N": 0.0, "overshoot_percent": 0.0,
                 "settling_time_s": float("nan"), "peak_N": peak,
                 "steady_state_N": float(np.mean(tail)) if tail.size else float("nan")}
-    info = control.step_info(y, T=t, yfinal=float(final_N), SettlingTimeThreshold=settling_threshold,
-                             RiseTimeLimits=(0.1, 0.9))
+    info = control.step_info(y, T=t, yfinal=float(final_N),
+                             SettlingTimeThreshold=settling_threshold, RiseTimeLimits=(0.1, 0.9))
     return {"rise_time_s": float(info["RiseTime"]), "overshoot_N": max(peak - final_N, 0.0),
             "overshoot_percent": float(info["Overshoot"]),
             "settling_time_s": float(info["SettlingTime"]), "peak_N": peak,

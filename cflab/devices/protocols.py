@@ -193,7 +193,8 @@ class Rig:
     _closers: list = field(default_factory=list, repr=False)
 
     def ground_truth(self) -> dict:
-        """Twin only: true quantities of the current state (e.g. ``fx_true_N``); ``{}`` on hardware."""
+        """Twin only: true quantities of the current state (e.g. ``fx_true_N``); ``{}`` on
+        hardware."""
         return self.twin.ground_truth() if self.twin is not None else {}
 
     def __getattr__(self, name: str) -> Any:

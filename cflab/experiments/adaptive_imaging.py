@@ -8,9 +8,9 @@
 
 Frames are taken quasi-statically (insertion increased in small steps from 0, the contact is
 history dependent) after the servos and the arm have settled, at the first insertions where
-the true |F| reaches evenly spaced targets in ``band_N`` (default 0.05–0.3 N, the clinical band up to its top: the straight,
-unloaded shaft lies on the roll axis and looks the same at any roll, so a zero-force frame
-carries no roll information and needs none).
+the true |F| reaches evenly spaced targets in ``band_N`` (default 0.05–0.3 N, the clinical band
+up to its top: the straight, unloaded shaft lies on the roll axis and looks the same at any roll,
+so a zero-force frame carries no roll information and needs none).
 """
 
 from __future__ import annotations
@@ -101,7 +101,8 @@ def _rows(res: dict) -> list[dict]:
                     "f_true_N": float(np.hypot(*ft)), "f_est_N": float(np.hypot(*fe)),
                     "abs_err_N": float(np.mean(np.abs(fe - ft))),
                     "score_px": res["score_px"][i], "flagged": bool(res["flagged"][i]),
-                    "found": bool(res["found"][i]), "view_error_deg": math.degrees(res["view_error_rad"])})
+                    "found": bool(res["found"][i]),
+                    "view_error_deg": math.degrees(res["view_error_rad"])})
     return out
 
 
@@ -184,9 +185,11 @@ def summary_metrics(rolls, knobs, in_dist_flag_rate: float, runs: dict | None = 
         ok = res.controlled
         out[f"run_{label}"] = {
             "stop_reason": res.stop_reason, "t_stop_s": res.t_stop_s,
-            "max_true_force_N": float(np.nanmax(res.truth_f_N)) if res.truth_f_N.size else float("nan"),
+            "max_true_force_N": (float(np.nanmax(res.truth_f_N)) if res.truth_f_N.size
+                                 else float("nan")),
             "final_true_force_N": float(res.truth_f_N[-1]) if res.truth_f_N.size else float("nan"),
-            "rms_error_true_N": float(np.sqrt(np.nanmean((res.f_true_N[ok] - res.f_desired_N[ok]) ** 2))),
+            "rms_error_true_N": float(np.sqrt(np.nanmean((res.f_true_N[ok]
+                                                          - res.f_desired_N[ok]) ** 2))),
         }
     return out
 

@@ -124,7 +124,8 @@ def run_experiment(estimator, experiment: str, pd: PDConfig, *, beating: bool = 
     if rig is None:
         rig = _open(manip_config, seed, render=estimator is not None)
     est = estimator if estimator is not None else TruthFrameEstimator(0.01, seed)
-    res = run_loop(rig, est, ref, pd, safety=safety, name=run_name(experiment, pd.period_s, beating),
+    res = run_loop(rig, est, ref, pd, safety=safety,
+                   name=run_name(experiment, pd.period_s, beating),
                    seed=seed, heartbeat=HEARTBEAT if beating else None, progress=progress)
     res.metrics = run_metrics(res, ref)
     return res

@@ -13,7 +13,7 @@ bias-free volts with the transducer's calibration matrix
 
 The ``nidaqmx`` package needs NI's NI-DAQmx runtime; without it the driver raises
 :class:`DaqNotInstalledError`. Tests and the virtual bench inject a stand-in module with the same
-API surface (:class:`cflab.hardware.virtual.FakeNidaqmx`) through ``nidaqmx_module``.
+API surface (:class:`cflab.hardware.emulators.fake_nidaqmx.FakeNidaqmx`) through ``nidaqmx_module``.
 """
 
 from __future__ import annotations

@@ -67,7 +67,7 @@ class DynamixelBus:
     ----------
     port : str
         Serial device of the bus adapter (or a pty of
-        :class:`cflab.hardware.virtual.EmulatedDynamixel`).
+        :class:`cflab.hardware.emulators.dynamixel_bus.EmulatedDynamixel`).
     baudrate : int
         Bus speed (XL430 default 57600).
     names : dict, optional

@@ -6,8 +6,9 @@ board (:mod:`cflab.hardware.emulators.uno`) parses requests with exactly the fir
 Every constant mirrors ``firmware/cflab_uno/cflab_protocol.h``.
 
 A line is ``<payload> *<HH>\\n`` where ``HH`` is the CRC-8 (poly 0x07, init 0, CRC-8/SMBUS) of the
-payload bytes in upper-case hex (lower case is rejected). A request payload is ``<seq> <CMD> [args...]``, a reply payload
-``<seq> OK [values...]`` or ``<seq> ERR <code> <NAME>``.
+payload bytes in upper-case hex (lower case is rejected). A request payload is
+``<seq> <CMD> [args...]``, a reply payload ``<seq> OK [values...]`` or
+``<seq> ERR <code> <NAME>``.
 """
 
 from __future__ import annotations
@@ -101,7 +102,8 @@ def encode_request(seq: int, cmd: str, *args: int) -> bytes:
         raise ValueError(f"{cmd!r} takes {COMMAND_ARITY.get(cmd)} arguments, got {len(args)}")
     for a in args:
         if isinstance(a, bool) or not isinstance(a, int) or abs(a) > INT_ABS_MAX:
-            raise ValueError(f"{cmd} argument must be an integer with |v| <= {INT_ABS_MAX}, got {a!r}")
+            raise ValueError(f"{cmd} argument must be an integer with |v| <= {INT_ABS_MAX}, "
+                             f"got {a!r}")
     line = frame(" ".join([str(seq), cmd, *map(str, args)]).encode("ascii"))
     if len(line) - 1 > LINE_MAX:
         raise ValueError(f"request {line!r} is longer than {LINE_MAX} bytes")

@@ -112,7 +112,8 @@ class Pose:
 
     def __matmul__(self, other: "Pose") -> "Pose":
         """Composition ``T_AC = T_AB @ T_BC``."""
-        return Pose(self.rotation @ other.rotation, self.rotation @ other.position_m + self.position_m)
+        return Pose(self.rotation @ other.rotation,
+                    self.rotation @ other.position_m + self.position_m)
 
     def inverse(self) -> "Pose":
         """``T_BA``."""

@@ -2,9 +2,9 @@
 
 The estimator was trained on frames in which the camera looks at the bending plane from a fixed
 distance with its image plane parallel to it. That view is the pose ``T_CJ`` of the bending
-plane (junction frame ``J``) in the camera frame (:func:`cflab.imaging.frames.reference_plane_pose`).
-From an EM reading ``T_WS`` and the sensor-to-junction offset ``T_SJ`` the camera pose that
-reproduces it is
+plane (junction frame ``J``) in the camera frame
+(:func:`cflab.imaging.frames.reference_plane_pose`). From an EM reading ``T_WS`` and the
+sensor-to-junction offset ``T_SJ`` the camera pose that reproduces it is
 
 .. math:: T_{WC}^* = T_{WS}\\,T_{SJ}\\,T_{CJ}^{-1}.
 
@@ -106,7 +106,8 @@ class CameraTracker:
         a = 1.0 - math.exp(-dt / tau) if dt > 0 else 0.0
         f = self._filtered
         p = f.position_m + a * (reading.pose.position_m - f.position_m)
-        r = f.rotation @ from_rotation_vector(a * rotation_vector(f.rotation.T @ reading.pose.rotation))
+        r = f.rotation @ from_rotation_vector(
+            a * rotation_vector(f.rotation.T @ reading.pose.rotation))
         self._filtered, self._t_s = Pose(r, p), reading.t_s
         return self._filtered
 

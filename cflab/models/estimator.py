@@ -134,7 +134,8 @@ class ForceEstimator:
         if self.ood is None:
             return f, False, float("nan")
         s = float(self.ood.score(x)[0])
-        flagged = s > self.ood.threshold_px and float(np.hypot(*f)) >= self.ood.config.abstain_below_N
+        flagged = (s > self.ood.threshold_px
+                   and float(np.hypot(*f)) >= self.ood.config.abstain_below_N)
         return f, bool(flagged), s
 
     def predict_batch(self, images) -> np.ndarray:
@@ -160,7 +161,8 @@ class ForceEstimator:
         path = Path(path)
         path.mkdir(parents=True, exist_ok=True)
         self.net.save(path / "weights.npz")
-        _write_json(path / "scaler.json", {"mean": self.mean.tolist(), "scale": self.scale.tolist()})
+        _write_json(path / "scaler.json",
+                    {"mean": self.mean.tolist(), "scale": self.scale.tolist()})
         _write_json(path / "features.json", self.settings.to_dict())
         if self.calibration is not None:
             self.calibration.save(path / "calibration.json")
@@ -188,7 +190,8 @@ class ForceEstimator:
         try:
             scaler = json.loads((path / "scaler.json").read_text())
             settings = FeatureSettings.from_dict(json.loads((path / "features.json").read_text()))
-            meta = json.loads((path / "meta.json").read_text()) if (path / "meta.json").exists() else {}
+            meta = (json.loads((path / "meta.json").read_text())
+                    if (path / "meta.json").exists() else {})
         except (json.JSONDecodeError, KeyError, TypeError) as exc:
             raise ValueError(f"{path}: corrupt estimator file ({exc})") from None
         calibration = None

@@ -63,7 +63,8 @@ class NumpyNet:
                     raise ValueError(f"unsupported activation {act!r} in layer {layer.name}")
                 acts.append(act == "relu")
             elif kind == "BatchNormalization":
-                gamma, beta, mean, var = (np.asarray(v, dtype=np.float64) for v in layer.get_weights())
+                gamma, beta, mean, var = (np.asarray(v, dtype=np.float64)
+                                          for v in layer.get_weights())
                 scale = gamma / np.sqrt(var + layer.epsilon)
                 ws[-1] = ws[-1] * scale
                 bs[-1] = (bs[-1] - mean) * scale + beta

@@ -12,7 +12,9 @@ training samples *along* the curve. The score used here is the **local-tangent r
 ``k`` nearest training vectors (Euclidean, px) are centred on their mean ``m`` and their first
 ``q`` principal directions ``V`` (the local tangent of the family) are removed,
 
-.. math:: s(x) = \\sqrt{\\tfrac{1}{d}\\,\\lVert (I - V V^T)(x - m) \\rVert^2}\\quad(\\text{px, RMS}),
+.. math::
+
+   s(x) = \\sqrt{\\tfrac{1}{d}\\,\\lVert (I - V V^T)(x - m) \\rVert^2}\\quad(\\text{px, RMS}),
 
 so what remains is the frame's distance *off* the family, at the level of Algorithm 1's
 one-pixel quantisation for in-distribution frames. Pixels are used unscaled (all features
@@ -173,7 +175,8 @@ class OODGuard:
         out = np.empty(len(X))
         for start in range(0, len(X), 256):
             xb = X[start:start + 256]
-            d2 = self._sq[None, :] - 2.0 * xb @ self.reference.T + np.einsum("ij,ij->i", xb, xb)[:, None]
+            d2 = (self._sq[None, :] - 2.0 * xb @ self.reference.T
+                  + np.einsum("ij,ij->i", xb, xb)[:, None])
             kk = k + 1 if leave_one_out else k
             idx = np.argpartition(d2, kk - 1, axis=1)[:, :kk]
             if leave_one_out:
@@ -200,7 +203,8 @@ class OODGuard:
 
     # ------------------------------------------------------------------ persistence
     def save(self, folder: str | Path) -> Path:
-        """Write ``ood.json`` (config, threshold, meta) and ``ood.npz`` (reference) in ``folder``."""
+        """Write ``ood.json`` (config, threshold, meta) and ``ood.npz`` (reference) in
+        ``folder``."""
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(folder / NPZ_NAME, reference=self.reference)

@@ -1,4 +1,5 @@
-"""``figures/REPORT.md``: each reproduced thesis figure/table, our counterpart, numbers side by side.
+"""``figures/REPORT.md``: each reproduced thesis figure/table, our counterpart, numbers side by
+side.
 
 Each notebook records its rows in a fragment ``figures/report/<notebook>.json`` through a
 :class:`ReportSection`; :func:`write_report` assembles all fragments, in notebook order, into

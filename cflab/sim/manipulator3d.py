@@ -331,7 +331,8 @@ class Manipulator3DTwin(ManipulatorTwin):
             cat.length_m, cat.ei_Nm2, self.face, stiffening_m=cat.stiffening_m,
             kappa0_per_m=prebent_kappa_per_m(self.knob_rad, cat.length_m, self.imaging))
         # camera at the data-set pose for the *initial* roll when tracking, for roll 0 if fixed
-        self.mount = TwinCameraMount(self, self._reference_camera_pose(self.roll_rad if tracking else 0.0))
+        self.mount = TwinCameraMount(
+            self, self._reference_camera_pose(self.roll_rad if tracking else 0.0))
         self.em = TwinEMTracker(self, self.seed)
         self.tracker = CameraTracker(self.em, self.mount, TrackingConfig(self.reference_plane)) \
             if tracking else None
@@ -370,7 +371,8 @@ class Manipulator3DTwin(ManipulatorTwin):
         self.roll_target_rad = float(roll_rad)
 
     def schedule_roll(self, t_s: float, roll_rad: float) -> None:
-        """Command the roll servo to ``roll_rad`` (rad) when the twin's clock reaches ``t_s`` (s)."""
+        """Command the roll servo to ``roll_rad`` (rad) when the twin's clock reaches ``t_s``
+        (s)."""
         self._roll_schedule.append((float(t_s), float(roll_rad)))
         self._roll_schedule.sort()
 

@@ -83,11 +83,13 @@ class SearchPath(NamedTuple):
 def _check_params(skip_px, threshold, restart_offset_px, on_miss) -> tuple[int, float, int]:
     if isinstance(skip_px, bool) or not isinstance(skip_px, (int, np.integer)) or skip_px < 1:
         raise ValueError(f"skip_px must be a positive integer (pixels), got {skip_px!r}")
-    if isinstance(threshold, bool) or not isinstance(threshold, (int, float, np.integer, np.floating)) \
+    if isinstance(threshold, bool) \
+            or not isinstance(threshold, (int, float, np.integer, np.floating)) \
             or not 0 <= threshold < 255:
         raise ValueError(f"threshold must be a grey level in [0, 255), got {threshold!r}")
     if isinstance(restart_offset_px, bool) or not isinstance(restart_offset_px, (int, np.integer)):
-        raise ValueError(f"restart_offset_px must be an integer (pixels), got {restart_offset_px!r}")
+        raise ValueError("restart_offset_px must be an integer (pixels), "
+                         f"got {restart_offset_px!r}")
     if on_miss not in _ON_MISS:
         raise ValueError(f"on_miss must be one of {_ON_MISS}, got {on_miss!r}")
     return int(skip_px), float(threshold), int(restart_offset_px)

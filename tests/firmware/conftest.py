@@ -25,8 +25,8 @@ from .simboard import (  # noqa: F401
 
 def _unavailable(msg: str):
     if os.environ.get("CI", "").lower() == "true":
-        pytest.fail(f"{msg} (CI=true: missing firmware tools are an error). Install with: {APT_LINE}",
-                    pytrace=False)
+        pytest.fail(f"{msg} (CI=true: missing firmware tools are an error). "
+                    f"Install with: {APT_LINE}", pytrace=False)
     pytest.skip(f"{msg}. Install with: {APT_LINE}")
 
 

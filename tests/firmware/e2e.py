@@ -42,7 +42,8 @@ class TwinFollowingStage:
 
 def run_acquisition(link: SerialLink, out: Path, n_samples: int, resume: bool = False,
                     fail_after: int | None = None) -> tuple[AcquisitionResult, object]:
-    """``acquire`` a small data set on a hardware Rig whose stage is ``link``'s; return (result, twin).
+    """``acquire`` a small data set on a hardware Rig whose stage is ``link``'s; return (result,
+    twin).
 
     ``fail_after`` makes the stage raise :class:`LinkLostError` after that many moves.
     """

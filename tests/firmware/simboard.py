@@ -36,11 +36,13 @@ def missing_tools() -> list[str]:
         ("avr-objcopy", shutil.which("avr-objcopy"), "binutils-avr"),
         ("avr/io.h", Path("/usr/lib/avr/include/avr/io.h").exists(), "avr-libc"),
         (str(ARDUINO_DIR / "hardware/arduino/avr/cores/arduino/Arduino.h"),
-         (ARDUINO_DIR / "hardware/arduino/avr/cores/arduino/Arduino.h").exists(), "arduino-core-avr"),
+         (ARDUINO_DIR / "hardware/arduino/avr/cores/arduino/Arduino.h").exists(),
+         "arduino-core-avr"),
         (str(ARDUINO_DIR / "Arduino.mk"), (ARDUINO_DIR / "Arduino.mk").exists(), "arduino-mk"),
         ("make", shutil.which("make"), "make"),
         ("cc", shutil.which("cc") or shutil.which("gcc"), "gcc"),
-        (str(SIMAVR_INCLUDE / "sim_avr.h"), (SIMAVR_INCLUDE / "sim_avr.h").exists(), "libsimavr-dev"),
+        (str(SIMAVR_INCLUDE / "sim_avr.h"), (SIMAVR_INCLUDE / "sim_avr.h").exists(),
+         "libsimavr-dev"),
         (str(SIMAVR_INCLUDE / "parts/uart_pty.h"), (SIMAVR_INCLUDE / "parts/uart_pty.h").exists(),
          "libsimavr-dev"),
         ("libsimavr.so", any((d / "libsimavr.so").exists() for d in lib_dirs), "libsimavr-dev"),
@@ -202,7 +204,8 @@ class SimBoard:
         return (v >> bit) & 1
 
     def duty(self) -> int:
-        """Effective duty (0…255) on D5/OC0B: OCR0B if COM0B1 connects the timer, else the pin level."""
+        """Effective duty (0…255) on D5/OC0B: OCR0B if COM0B1 connects the timer, else the pin
+        level."""
         regs = self.regs
         if regs.get("TCCR0A", 0) & (1 << 5):
             return regs.get("OCR0B", 0)

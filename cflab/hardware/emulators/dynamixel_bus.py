@@ -184,8 +184,8 @@ class EmulatedDynamixel(PtyDevice):
                 step = self.speed_ticks_s * dt
                 s.position += max(-step, min(step, goal - s.position))
             pos = int(round(s.position))
-            t[ADDR_PRESENT_POSITION:ADDR_PRESENT_POSITION + 4] = pos.to_bytes(4, "little",
-                                                                              signed=True)
+            t[ADDR_PRESENT_POSITION:ADDR_PRESENT_POSITION + 4] = pos.to_bytes(
+                4, "little", signed=True)
             t[ADDR_MOVING] = int(t[ADDR_TORQUE_ENABLE] and abs(goal - s.position) > 0.5)
 
     def _run(self) -> None:

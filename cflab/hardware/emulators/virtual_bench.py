@@ -147,7 +147,8 @@ class VirtualBench:
             cal = synthetic_mini40_calibration()
             cal = type(cal)(cal.matrix, serial="FT-VIRTUAL")
             write_ati_calibration(self.folder / "FT-VIRTUAL.cal", cal, basic_dz=5.0)
-            render_twin_video(self.folder / "camera.avi", n_frames, stage.microsteps_per_sample, seed)
+            render_twin_video(self.folder / "camera.avi", n_frames, stage.microsteps_per_sample,
+                              seed)
             hw = HardwareConfig(
                 serial=SerialPortConfig(port=self.board.port, connect_timeout_s=2.0),
                 daq=DaqConfig(calibration_file="FT-VIRTUAL.cal", driver="virtual",
