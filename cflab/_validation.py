@@ -29,8 +29,8 @@ import numpy as np
 from cflab.exceptions import ConfigError
 
 __all__ = ["check", "Constraint", "Real", "Integer", "Text", "Flag", "OneOf", "Vector",
-           "InstanceOf", "Optional", "Validated", "validate_fields", "check_value", "check_image",
-           "as_grey", "POSITIVE", "NONNEG", "FINITE"]
+           "InstanceOf", "Optional", "Validated", "validate_fields", "check_value", "as_real",
+           "check_image", "as_grey", "POSITIVE", "NONNEG", "FINITE"]
 
 
 def check(cond: bool, name: str, msg: str, value: Any) -> None:
@@ -178,6 +178,12 @@ def check_value(constraint: Constraint, name: str, value: Any) -> Any:
     """Check one value (e.g. a function argument) and return it."""
     constraint(name, value)
     return value
+
+
+def as_real(name: str, value: Any, constraint: Constraint = FINITE) -> float:
+    """Check a number (a function argument) against ``constraint`` and return it as a float."""
+    constraint(name, value)
+    return float(value)
 
 
 def validate_fields(obj: Any, constraints: dict[str, Constraint], prefix: str = "") -> None:

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cflab._validation import NONNEG, POSITIVE, Flag, Integer, Optional, Validated
 from cflab.control.pd import PDConfig, PDForceController
 from cflab.control.references import Reference
 from cflab.devices import DeviceError, LinkLostError, WallClock  # noqa: F401  (re-exported)
@@ -50,7 +51,7 @@ COLUMNS = ("t_s", "f_desired_N", "f_estimated_N", "f_true_N", "pwm")
 
 
 @dataclass(frozen=True)
-class SafetyConfig:
+class SafetyConfig(Validated):
     """Safety limits of the loop.
 
     Parameters
@@ -107,32 +108,15 @@ class SafetyConfig:
     ood_guard: bool = True
     ood_frames: int = 2
 
-    def __post_init__(self) -> None:
-        for n in ("ceiling_N", "frame_latency_s", "reaction_s", "rate_window_s", "release_N",
-                  "retract_margin_s", "retract_blind_s", "watchdog_wait_s"):
-            v = getattr(self, n)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                    or v < 0:
-                raise ValueError(f"SafetyConfig.{n} must be a finite number >= 0, got {v!r}")
-        if self.ceiling_N <= 0:
-            raise ValueError(f"SafetyConfig.ceiling_N must be > 0, got {self.ceiling_N!r}")
-        if not (isinstance(self.retract_pwm, int) and 0 < self.retract_pwm <= 255):
-            raise ValueError(f"SafetyConfig.retract_pwm must be an integer in 1..255, "
-                             f"got {self.retract_pwm!r}")
-        for n in ("max_repeated_frames", "release_frames"):
-            v = getattr(self, n)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"SafetyConfig.{n} must be an integer >= 0, got {v!r}")
-        if not isinstance(self.ood_guard, bool):
-            raise ValueError("SafetyConfig.ood_guard must be True or False, "
-                             f"got {self.ood_guard!r}")
-        if isinstance(self.ood_frames, bool) or not isinstance(self.ood_frames, int) \
-                or self.ood_frames < 1:
-            raise ValueError("SafetyConfig.ood_frames must be an integer >= 1, "
-                             f"got {self.ood_frames!r}")
-        if self.max_reference_N is not None and not (self.max_reference_N > 0):
-            raise ValueError(f"SafetyConfig.max_reference_N must be > 0 or None, "
-                             f"got {self.max_reference_N!r}")
+    _prefix = "SafetyConfig"
+    _constraints = {
+        "ceiling_N": POSITIVE,
+        **{n: NONNEG for n in ("frame_latency_s", "reaction_s", "rate_window_s", "release_N",
+                               "retract_margin_s", "retract_blind_s", "watchdog_wait_s")},
+        "lookahead": Flag(), "max_reference_N": Optional(POSITIVE),
+        "max_repeated_frames": Integer(0), "release_frames": Integer(0),
+        "retract_pwm": Integer(1, 255), "ood_guard": Flag(), "ood_frames": Integer(1),
+    }
 
 
 class TruthFrameEstimator:

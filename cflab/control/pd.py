@@ -12,21 +12,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from cflab._validation import NONNEG, POSITIVE, Real, Validated
+
 __all__ = ["PDConfig", "PDForceController"]
 
 
-def _finite(name: str, v, *, positive=False, nonneg=False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"PDConfig.{name} must be a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise ValueError(f"PDConfig.{name} must be > 0, got {v!r}")
-    if nonneg and v < 0:
-        raise ValueError(f"PDConfig.{name} must be >= 0, got {v!r}")
-    return float(v)
-
-
 @dataclass(frozen=True)
-class PDConfig:
+class PDConfig(Validated):
     """PD gains and timing.
 
     Parameters
@@ -50,15 +42,10 @@ class PDConfig:
     derivative_filter_s: float = 0.05
     output_limit_pwm: float = 255.0
 
-    def __post_init__(self) -> None:
-        _finite("kp_pwm_per_N", self.kp_pwm_per_N, nonneg=True)
-        _finite("kd_pwm_s_per_N", self.kd_pwm_s_per_N, nonneg=True)
-        _finite("period_s", self.period_s, positive=True)
-        _finite("derivative_filter_s", self.derivative_filter_s, nonneg=True)
-        _finite("output_limit_pwm", self.output_limit_pwm, positive=True)
-        if self.output_limit_pwm > 255:
-            raise ValueError(f"PDConfig.output_limit_pwm must be <= 255, got "
-                             f"{self.output_limit_pwm!r}")
+    _prefix = "PDConfig"
+    _constraints = {"kp_pwm_per_N": NONNEG, "kd_pwm_s_per_N": NONNEG, "period_s": POSITIVE,
+                    "derivative_filter_s": NONNEG,
+                    "output_limit_pwm": Real(0.0, 255.0, lo_open=True)}
 
 
 class PDForceController:

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cflab._validation import NONNEG, Integer, Real, Validated, check
 from cflab.exceptions import OutOfDistributionError  # noqa: F401
 
 __all__ = ["OODConfig", "OODGuard", "OutOfDistributionError", "fit_guard_for_estimator"]
@@ -47,7 +48,7 @@ NPZ_NAME = "ood.npz"
 
 
 @dataclass(frozen=True)
-class OODConfig:
+class OODConfig(Validated):
     """Parameters of the local-tangent guard.
 
     Parameters
@@ -80,22 +81,12 @@ class OODConfig:
     floor_px: float = 0.0
     abstain_below_N: float = 0.03
 
-    def __post_init__(self) -> None:
-        for n in ("k", "q"):
-            v = getattr(self, n)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-                raise ValueError(f"OODConfig.{n} must be an integer >= 0, got {v!r}")
-        if self.k < self.q + 2:
-            raise ValueError(f"OODConfig.k must be >= q + 2, got k={self.k}, q={self.q}")
-        if not (isinstance(self.quantile, (int, float)) and 0.5 < self.quantile <= 1):
-            raise ValueError(f"OODConfig.quantile must be in (0.5, 1], got {self.quantile!r}")
-        if not (isinstance(self.margin, (int, float)) and math.isfinite(self.margin)
-                and self.margin >= 1):
-            raise ValueError(f"OODConfig.margin must be a finite number >= 1, got {self.margin!r}")
-        for n in ("floor_px", "abstain_below_N"):
-            v = getattr(self, n)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"OODConfig.{n} must be a finite number >= 0, got {v!r}")
+    _prefix = "OODConfig"
+    _constraints = {"k": Integer(0), "q": Integer(0), "quantile": Real(0.5, 1.0, lo_open=True),
+                    "margin": Real(1.0), "floor_px": NONNEG, "abstain_below_N": NONNEG}
+
+    def _check_relations(self) -> None:
+        check(self.k >= self.q + 2, "OODConfig.k", f"must be >= q + 2 (q={self.q})", self.k)
 
 
 class OODGuard:

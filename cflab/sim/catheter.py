@@ -46,6 +46,8 @@ from scipy.linalg.lapack import dgtsv as _dgtsv
 from scipy.linalg.lapack import dpttrf as _dpttrf
 from scipy.linalg.lapack import dpttrs as _dpttrs
 
+from cflab._validation import NONNEG, POSITIVE, as_real
+
 __all__ = [
     "ContactFace",
     "ContactResult",
@@ -68,36 +70,6 @@ _RAMP_STEP = 0.25
 # --------------------------------------------------------------------------------------------
 # validation helpers
 # --------------------------------------------------------------------------------------------
-def _positive(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return v
-
-
-def _nonnegative(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}") from None
-    if not math.isfinite(v) or v < 0.0:
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-    return v
-
-
-def _finite(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    return v
-
-
 def _vec2(name: str, value) -> np.ndarray:
     try:
         v = np.asarray(value, dtype=float)
@@ -343,11 +315,11 @@ def cantilever_shape(length_m, ei_Nm2, tip_force_N, n_points=101, *, stiffening_
     curve between the tip and the base by at most ``~ k^2 ds^2 L / 24`` (``ds`` the output
     spacing; ~4e-5 L for F L^2/EI = 10 and 101 points).  Deterministic.
     """
-    length_m = _positive("length_m", length_m)
-    ei_Nm2 = _positive("ei_Nm2", ei_Nm2)
+    length_m = as_real("length_m", length_m, POSITIVE)
+    ei_Nm2 = as_real("ei_Nm2", ei_Nm2, POSITIVE)
     force = _vec2("tip_force_N", tip_force_N)
     n_points = _n_points(n_points)
-    stiffening_m = _nonnegative("stiffening_m", stiffening_m)
+    stiffening_m = as_real("stiffening_m", stiffening_m, NONNEG)
 
     m_out = n_points - 1
     seg = length_m / m_out
@@ -414,7 +386,7 @@ class ContactFace:
         n = _unit2("normal", self.normal)
         _vec2("origin_m", self.origin_m)
         d = _unit2("direction", self.direction)
-        _nonnegative("mu", self.mu)
+        as_real("mu", self.mu, NONNEG)
         if float(n @ d) <= 1e-12:
             raise ValueError(f"direction must satisfy direction . normal > 0, got "
                              f"direction={self.direction!r}, normal={self.normal!r}")
@@ -459,7 +431,7 @@ class ContactState:
     def __post_init__(self):
         if self.mode not in _MODES:
             raise ValueError(f"mode must be one of {_MODES}, got {self.mode!r}")
-        _finite("anchor_m", self.anchor_m)
+        as_real("anchor_m", self.anchor_m)
 
     def to_dict(self) -> dict:
         """Plain ``dict`` for JSON serialisation."""
@@ -553,12 +525,12 @@ class RodContactSolver:
 
     def __init__(self, length_m, ei_Nm2, face: ContactFace, *, stiffening_m=0.0, n_points=101,
                  n_segments=None, tol=1e-10, max_iter=30):
-        self.length_m = _positive("length_m", length_m)
-        self.ei_Nm2 = _positive("ei_Nm2", ei_Nm2)
+        self.length_m = as_real("length_m", length_m, POSITIVE)
+        self.ei_Nm2 = as_real("ei_Nm2", ei_Nm2, POSITIVE)
         if not isinstance(face, ContactFace):
             raise ValueError(f"face must be a ContactFace, got {type(face).__name__}")
         self.face = face
-        self.stiffening_m = _nonnegative("stiffening_m", stiffening_m)
+        self.stiffening_m = as_real("stiffening_m", stiffening_m, NONNEG)
         self.n_points = _n_points(n_points)
         m_out = self.n_points - 1
         if n_segments is None:
@@ -568,7 +540,7 @@ class RodContactSolver:
             raise ValueError(f"n_segments must be a positive multiple of n_points - 1 = {m_out}, "
                              f"got {n_segments!r}")
         self.n_segments = int(n_segments)
-        self.tol = _positive("tol", tol)
+        self.tol = as_real("tol", tol, POSITIVE)
         if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) \
                 or max_iter < 1:
             raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
@@ -814,7 +786,7 @@ class RodContactSolver:
         RuntimeError
             If the equilibrium does not converge or no admissible contact state exists.
         """
-        stage_m = _finite("stage_m", stage_m)
+        stage_m = as_real("stage_m", stage_m)
         if not isinstance(state, ContactState):
             raise ValueError(f"state must be a ContactState, got {type(state).__name__}")
         q = self._origin + stage_m * self._dir

@@ -44,6 +44,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from cflab._validation import FINITE, NONNEG, POSITIVE, InstanceOf, Real, Validated, Vector, check
 from cflab.camera import CameraModel, PlanePose, plane_coordinates
 
 __all__ = ["SceneConfig", "RenderExtras", "RigRenderer", "DEFAULT_DISTANCE_M"]
@@ -68,7 +69,7 @@ def _check_finite_pair(name: str, value: object) -> tuple[float, float]:
 
 
 @dataclass(frozen=True)
-class SceneConfig:
+class SceneConfig(Validated):
     """Geometry, grey levels and imaging artefacts of the rig frame.
 
     Parameters
@@ -135,48 +136,35 @@ class SceneConfig:
     vignetting: float = 0.12
     edge_width_px: float = 1.0
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.camera, CameraModel):
-            raise ValueError(f"camera must be a CameraModel, got {type(self.camera).__name__}")
-        object.__setattr__(self, "base_px", _check_finite_pair("base_px", self.base_px))
-        object.__setattr__(self, "plane_tilt_deg",
-                           _check_finite_pair("plane_tilt_deg", self.plane_tilt_deg))
-        tx, ty = self.plane_tilt_deg
-        if abs(tx) >= 80 or abs(ty) >= 80:
-            raise ValueError("plane_tilt_deg components must be within ±80 deg, "
-                             f"got {self.plane_tilt_deg}")
-        positive = (
-            "distance_m", "shaft_diameter_m", "sheath_diameter_m", "holder_length_m",
-            "holder_height_m", "sensor_half_width_m", "sensor_depth_m",
-            "background_texture_length_m",
-        )
-        non_negative = ("tip_electrode_length_m", "holder_gap_m", "background_gradient_levels",
-                        "background_texture_std", "noise_std")
-        greys = ("background_grey", "shaft_grey", "tip_grey", "sheath_grey", "holder_grey",
-                 "sensor_grey")
-        for f in fields(self):
-            if f.name in ("camera", "base_px", "plane_tilt_deg"):
+    _constraints = {
+        "camera": InstanceOf(CameraModel),
+        "base_px": Vector(2, what="must be a pair of finite numbers"),
+        "plane_tilt_deg": Vector(2, Real(-80.0, 80.0, lo_open=True, hi_open=True),
+                                 what="must be a pair of finite numbers"),
+        **{n: POSITIVE for n in ("distance_m", "shaft_diameter_m", "sheath_diameter_m",
+                                 "holder_length_m", "holder_height_m", "sensor_half_width_m",
+                                 "sensor_depth_m", "background_texture_length_m")},
+        **{n: NONNEG for n in ("tip_electrode_length_m", "holder_gap_m",
+                               "background_gradient_levels", "background_texture_std",
+                               "noise_std")},
+        **{n: Real(0.0, 255.0) for n in ("background_grey", "shaft_grey", "tip_grey",
+                                         "sheath_grey", "holder_grey", "sensor_grey")},
+        "background_gradient_angle_deg": FINITE,
+        "vignetting": Real(0.0, 1.0, hi_open=True),
+        "edge_width_px": Real(0.5, 4.0),
+    }
+
+    def _check_relations(self) -> None:
+        check(self.sheath_diameter_m >= self.shaft_diameter_m, "sheath_diameter_m",
+              f"must be >= shaft_diameter_m={self.shaft_diameter_m}", self.sheath_diameter_m)
+        check(self.holder_height_m > self.sheath_diameter_m, "holder_height_m",
+              f"must exceed sheath_diameter_m={self.sheath_diameter_m}", self.holder_height_m)
+        for f in fields(self):  # store plain floats (and float pairs)
+            if f.name == "camera":
                 continue
-            val = getattr(self, f.name)
-            if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)) \
-                    or not math.isfinite(val):
-                raise ValueError(f"{f.name} must be a finite number, got {val!r}")
-            object.__setattr__(self, f.name, float(val))
-            val = float(val)
-            if f.name in positive and val <= 0:
-                raise ValueError(f"{f.name} must be > 0, got {val!r}")
-            if f.name in non_negative and val < 0:
-                raise ValueError(f"{f.name} must be >= 0, got {val!r}")
-            if f.name in greys and not 0 <= val <= 255:
-                raise ValueError(f"{f.name} must be in [0, 255], got {val!r}")
-        if not 0 <= self.vignetting < 1:
-            raise ValueError(f"vignetting must be in [0, 1), got {self.vignetting!r}")
-        if not 0.5 <= self.edge_width_px <= 4:
-            raise ValueError(f"edge_width_px must be in [0.5, 4], got {self.edge_width_px!r}")
-        if self.sheath_diameter_m < self.shaft_diameter_m:
-            raise ValueError("sheath_diameter_m must be >= shaft_diameter_m")
-        if self.holder_height_m <= self.sheath_diameter_m:
-            raise ValueError("holder_height_m must exceed sheath_diameter_m")
+            v = getattr(self, f.name)
+            object.__setattr__(self, f.name, tuple(float(x) for x in v)
+                               if isinstance(v, (tuple, list, np.ndarray)) else float(v))
 
 
 @dataclass(frozen=True)
