@@ -9,9 +9,9 @@ import pytest
 
 from cflab.imaging import CameraMount, EMTracker, Pose, TrackingConfig, target_camera_pose
 from cflab.imaging.frames import decompose_plane_rotation, rot_x
-from cflab.sim.catheter import ContactFace, RodContactSolver
 from cflab.sim.manipulator import ManipulatorConfig
 from cflab.sim.manipulator3d import Manipulator3DTwin, PrebentContactSolver
+from cflab.sim.mechanics import ContactFace, RodContactSolver
 
 L, EI, A = 0.065, 4.3e-4, 0.0312
 

@@ -45,7 +45,7 @@ from cflab._validation import NONNEG
 from cflab.config import RigConfig
 from cflab.config.twins import WAVEFORMS, ManipulatorConfig
 from cflab.devices import DeviceError, LinkLostError, Rig, SimClock
-from cflab.sim.catheter import ContactFace, RodContactSolver
+from cflab.sim.mechanics import ContactFace, RodContactSolver
 
 __all__ = ["ManipulatorConfig", "ManipulatorTwin", "TwinInsertionMotor",
            "TwinHeartbeat", "ManipulatorCamera", "open_manipulator_twin",

@@ -58,8 +58,9 @@ from cflab.imaging.frames import (
 )
 from cflab.imaging.interfaces import EMReading
 from cflab.imaging.tracking import CameraTracker, TrackingConfig
-from cflab.sim.catheter import RodContactSolver, _Rod
 from cflab.sim.manipulator import ManipulatorConfig, ManipulatorTwin, manipulator_rig
+from cflab.sim.mechanics._rod import _Rod
+from cflab.sim.mechanics.contact import RodContactSolver
 
 __all__ = ["AdaptiveImagingConfig", "PrebentContactSolver", "PosedRenderer",
            "TwinCameraMount", "TwinEMTracker", "Manipulator3DTwin", "open_manipulator3d_twin",

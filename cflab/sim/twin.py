@@ -16,7 +16,7 @@ import numpy as np
 
 from cflab.config import RigConfig
 from cflab.devices import ResumePoint, Rig
-from cflab.sim.catheter import ContactFace, ContactState, RodContactSolver
+from cflab.sim.mechanics import ContactFace, ContactState, RodContactSolver
 from cflab.sim.render import RigRenderer, SceneConfig
 from cflab.sim.twin_devices import SimClock, TwinCamera, TwinForceSensor, TwinStage
 
