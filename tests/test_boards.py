@@ -15,7 +15,7 @@ from cflab.sim.targets import (
     render_marker_scene,
     render_pattern,
 )
-from cflab.vision.calibration import detect_chessboard
+from cflab.vision.chessboard import detect_chessboard
 
 CAM = CameraModel.thesis_c920()
 

@@ -11,13 +11,8 @@ import pytest
 
 from cflab.camera import CameraModel
 from cflab.sim.targets import ChessboardSpec, render_chessboard_views
-from cflab.vision.calibration import (
-    CalibrationError,
-    CameraCalibration,
-    calibrate_chessboard,
-    undistort,
-    undistort_points,
-)
+from cflab.vision.calibration import CalibrationError, CameraCalibration, calibrate_chessboard
+from cflab.vision.undistort import undistort, undistort_points
 
 REAL_LEFT = (Path(__file__).resolve().parents[2] / "shared" / "data" / "real-calibration"
              / "chessboard_opencv_left")

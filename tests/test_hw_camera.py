@@ -81,7 +81,7 @@ def test_missing_device_index_is_named():
 
 
 def test_undistortion_matches_vision_undistort(video):
-    from cflab.vision.calibration import undistort
+    from cflab.vision.undistort import undistort
 
     model = CameraModel(fx_px=645.0, fy_px=643.0, cx_px=330.0, cy_px=225.0,
                         dist=(0.0372, -0.00811, -0.00427, 0.000751, -0.272), width_px=640,

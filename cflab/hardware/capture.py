@@ -57,7 +57,7 @@ class _Postprocess:
         elif not self.grey and frame.ndim == 2:
             frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
         if self.calibration is not None:
-            from cflab.vision.calibration import undistort
+            from cflab.vision.undistort import undistort
 
             frame = undistort(frame, self.calibration)
         return frame

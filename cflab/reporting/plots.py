@@ -3,9 +3,18 @@
 from __future__ import annotations
 
 import logging
+import math
+from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["save_figure", "TWIN_LABEL"]
+import numpy as np
+
+from cflab.camera import CameraModel
+from cflab.vision.calibration import CameraCalibration
+from cflab.vision.chessboard import draw_chessboard
+from cflab.vision.undistort import undistort
+
+__all__ = ["save_figure", "TWIN_LABEL", "plot_detected_corners", "plot_undistortion"]
 
 log = logging.getLogger(__name__)
 
@@ -242,4 +251,72 @@ def plot_robust_vs_algorithm1(frames: dict, truths: dict, skip_px: int = 15,
         ax.set_title(name, fontsize=10)
         ax.axis("off")
         ax.legend(loc="lower right", fontsize=8)
+    return fig
+
+
+# ------------------------------------------------------------------------------ calibration
+def plot_detected_corners(images: Sequence[np.ndarray], calibration: CameraCalibration,
+                          n_views: int = 4, titles: Sequence[str] | None = None):
+    """Figure (Fig 2.4 style): detected chessboard corners on the first ``n_views`` used views.
+
+    Parameters
+    ----------
+    images : sequence of ndarray
+        The used views, in the order of ``calibration.used_views`` (grey or colour arrays).
+    calibration : CameraCalibration
+        Must carry ``image_points_px`` (a fresh :func:`calibrate_chessboard` result).
+    n_views : int
+        Number of panels (at most the number of used views).
+    titles : sequence of str, optional
+        Panel titles (default: view names and per-view RMS).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import cv2
+    import matplotlib.pyplot as plt
+
+    if calibration.image_points_px is None:
+        raise ValueError("calibration has no image_points_px "
+                         "(a loaded calibration has none; recalibrate)")
+
+    n = min(n_views, len(images), calibration.n_views)
+    cols = min(n, 3)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows), squeeze=False)
+    for i, ax in enumerate(axes.ravel()):
+        ax.axis("off")
+        if i >= n:
+            continue
+        vis = draw_chessboard(images[i], calibration.image_points_px[i], calibration.pattern_size)
+        ax.imshow(cv2.cvtColor(vis, cv2.COLOR_BGR2RGB))
+        name = titles[i] if titles else Path(calibration.used_views[i]).name
+        ax.set_title(f"{name}: {calibration.per_view_errors_px[i]:.3f} px", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def plot_undistortion(image: np.ndarray, calibration: CameraCalibration | CameraModel,
+                      title: str = ""):
+    """Before/after figure: raw image and :func:`undistort` output, with a straight-line grid.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.9))
+    after = undistort(image, calibration)
+    for ax, img, t in zip(axes, (image, after), ("raw (distorted)", "undistorted")):
+        ax.imshow(img, cmap="gray", vmin=0, vmax=255)
+        h, w = img.shape[:2]
+        for x in np.linspace(0, w - 1, 9):
+            ax.axvline(x, color="C1", lw=0.5, alpha=0.6)
+        for y in np.linspace(0, h - 1, 7):
+            ax.axhline(y, color="C1", lw=0.5, alpha=0.6)
+        ax.set_title(f"{title} {t}".strip(), fontsize=9)
+        ax.axis("off")
+    fig.tight_layout()
     return fig

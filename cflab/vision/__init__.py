@@ -15,7 +15,7 @@ _EXPORTS = {
     "thesis_dimension": "cflab.vision.features",
     "calibrate_chessboard": "cflab.vision.calibration",
     "CameraCalibration": "cflab.vision.calibration",
-    "undistort": "cflab.vision.calibration",
+    "undistort": "cflab.vision.undistort",
     "check_parallel": "cflab.vision.aruco",
 }
 

@@ -22,7 +22,8 @@ import numpy as np
 from cflab._validation import as_grey
 from cflab.camera import CameraModel
 from cflab.exceptions import MarkerNotFoundError
-from cflab.vision.calibration import CameraCalibration, camera_model_of
+from cflab.vision.calibration import CameraCalibration
+from cflab.vision.undistort import camera_model_of
 
 __all__ = ["MarkerNotFoundError", "aruco_dictionary", "MarkerPose", "ParallelCheck",
            "detect_markers", "check_parallel", "draw_parallel_check", "plot_parallel_checks"]

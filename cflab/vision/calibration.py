@@ -1,4 +1,6 @@
-"""Chessboard camera calibration (OpenCV), saved as JSON, and image/point undistortion.
+"""Chessboard camera calibration (OpenCV) and its result, saved as JSON.
+
+Views and corners: :mod:`cflab.vision.chessboard`; undistortion: :mod:`cflab.vision.undistort`.
 
 The thesis calibrated its Logitech C920 with a chessboard and OpenCV (``findChessboardCorners``,
 ``calibrateCamera``; §2.3.2). :func:`calibrate_chessboard` does the same on real photographs or
@@ -36,173 +38,24 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cflab._validation import as_grey
 from cflab.camera import CameraModel
 from cflab.exceptions import CalibrationError
+from cflab.vision.chessboard import detect_chessboard, load_images
 
-__all__ = [
-    "CalibrationError",
-    "CameraCalibration",
-    "ChessboardDetection",
-    "calibrate_chessboard",
-    "camera_model_of",
-    "detect_chessboard",
-    "load_images",
-    "subpix_half_window_px",
-    "undistort",
-    "undistort_points",
-    "draw_chessboard",
-    "plot_detected_corners",
-    "plot_undistortion",
-]
+__all__ = ["CalibrationError", "CameraCalibration", "calibrate_chessboard"]
 
 logger = logging.getLogger(__name__)
 
 _FORMAT = "cflab.camera_calibration"
 _FORMAT_VERSION = 1
-_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
 
 
 # --------------------------------------------------------------------------------------------
 # image input
 
 
-def _to_grey(img: np.ndarray, name: str) -> np.ndarray:
-    try:
-        return as_grey(np.asarray(img), name, convert=True)
-    except ValueError as exc:
-        raise CalibrationError(str(exc)) from None
-
-
-def load_images(images: Sequence[str | Path | np.ndarray]) -> tuple[list[np.ndarray], list[str]]:
-    """Read images (paths or arrays) as 8-bit grey arrays of one common size.
-
-    Parameters
-    ----------
-    images : sequence of path or ndarray
-        PNG/JPEG files (colour or grey) or arrays (grey, BGR or BGRA; uint8, uint16 or float).
-
-    Returns
-    -------
-    greys : list of (H, W) uint8 arrays
-    names : list of str
-        File paths, or ``"image[i]"`` for arrays.
-
-    Raises
-    ------
-    CalibrationError
-        Empty input, unreadable files (all named), or images of different sizes (each size with
-        the files that have it).
-    """
-    if isinstance(images, (str, Path, np.ndarray)):
-        raise CalibrationError("images must be a sequence of images or paths "
-                               "(wrap a single one in a list)")
-    items = list(images)
-    if not items:
-        raise CalibrationError("no images given")
-    greys, names, bad = [], [], []
-    for i, item in enumerate(items):
-        if isinstance(item, (str, Path)):
-            name = str(item)
-            p = Path(item)
-            img = cv2.imread(name, cv2.IMREAD_UNCHANGED) if p.is_file() else None
-            if img is None:
-                bad.append(f"{name} ({'not found' if not p.exists() else 'not a readable image'})")
-                continue
-            greys.append(_to_grey(img, name))
-        else:
-            name = f"image[{i}]"
-            greys.append(_to_grey(item, name))
-        names.append(name)
-    if bad:
-        raise CalibrationError(f"cannot read {len(bad)} image file(s): {', '.join(bad)}")
-    sizes: dict[tuple[int, int], list[str]] = {}
-    for g, n in zip(greys, names):
-        sizes.setdefault((g.shape[1], g.shape[0]), []).append(n)
-    if len(sizes) > 1:
-        desc = "; ".join(f"{w}x{h}: {', '.join(ns)}" for (w, h), ns in sizes.items())
-        raise CalibrationError("images have different sizes (all views must come from one camera "
-                               f"mode): {desc}")
-    return greys, names
-
-
 # --------------------------------------------------------------------------------------------
 # detection
-
-
-def subpix_half_window_px(corners_px: np.ndarray, pattern_size: tuple[int, int],
-                          factor: float = 0.3, max_half_px: int = 11) -> int:
-    """cornerSubPix half-window scaled to the square size seen in a view.
-
-    Parameters
-    ----------
-    corners_px : (N, 2) or (N, 1, 2) array
-        Detected inner corners in OpenCV order, px.
-    pattern_size : (int, int)
-        Inner corners (columns, rows).
-    factor : float
-        Half-window as a fraction of the smallest adjacent-corner distance ``d_min``.
-    max_half_px : int
-        Upper limit (11 = the OpenCV tutorial's window).
-
-    Returns
-    -------
-    int
-        ``clip(round(factor · d_min), 2, max_half_px)`` px.
-    """
-    nx, ny = pattern_size
-    g = np.asarray(corners_px, dtype=np.float64).reshape(ny, nx, 2)
-    d_min = min(np.linalg.norm(np.diff(g, axis=0), axis=-1).min(),
-                np.linalg.norm(np.diff(g, axis=1), axis=-1).min())
-    return int(np.clip(round(factor * d_min), 2, max_half_px))
-
-
-@dataclass(frozen=True, eq=False)
-class ChessboardDetection:
-    """Chessboard corners found in one view.
-
-    Attributes
-    ----------
-    found : bool
-    corners_px : (N, 2) ndarray or None
-        Sub-pixel refined inner corners in OpenCV order, px.
-    half_window_px : int
-        cornerSubPix half-window used (0 if not found).
-    """
-
-    found: bool
-    corners_px: np.ndarray | None
-    half_window_px: int = 0
-
-
-def detect_chessboard(image: np.ndarray, pattern_size: tuple[int, int], *,
-                      window_factor: float = 0.3,
-                      fixed_half_window_px: int | None = None) -> ChessboardDetection:
-    """Find and sub-pixel refine the inner corners of a chessboard in one grey image.
-
-    Parameters
-    ----------
-    image : (H, W) uint8 ndarray
-    pattern_size : (int, int)
-        Inner corners (columns, rows), e.g. ``(9, 6)``.
-    window_factor : float
-        See :func:`subpix_half_window_px`.
-    fixed_half_window_px : int, optional
-        Use this cornerSubPix half-window instead of the scaled one (11 = OpenCV tutorial).
-
-    Returns
-    -------
-    ChessboardDetection
-    """
-    grey = _to_grey(image, "image")
-    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-    ok, corners = cv2.findChessboardCorners(grey, tuple(pattern_size), flags=flags)
-    if not ok or corners is None:
-        return ChessboardDetection(False, None, 0)
-    half = fixed_half_window_px or subpix_half_window_px(corners, pattern_size, window_factor)
-    refined = cv2.cornerSubPix(grey, corners.astype(np.float32), (half, half), (-1, -1),
-                               _SUBPIX_CRITERIA)
-    return ChessboardDetection(True, refined.reshape(-1, 2).astype(np.float64), int(half))
 
 
 # --------------------------------------------------------------------------------------------
@@ -608,140 +461,7 @@ def calibrate_chessboard(images: Sequence[str | Path | np.ndarray],
 # undistortion
 
 
-def camera_model_of(calibration: CameraCalibration | CameraModel) -> CameraModel:
-    """The :class:`~cflab.camera.CameraModel` of a calibration result or a model itself."""
-    if isinstance(calibration, CameraCalibration):
-        return calibration.camera
-    if isinstance(calibration, CameraModel):
-        return calibration
-    raise TypeError("calibration must be a CameraCalibration or CameraModel, got "
-                    f"{type(calibration).__name__}")
-
-
-def _km_dist(calibration: CameraCalibration | CameraModel) -> tuple[np.ndarray, np.ndarray]:
-    model = camera_model_of(calibration)
-    return model.camera_matrix, model.dist_coeffs
-
-
-def undistort(image: np.ndarray, calibration: CameraCalibration | CameraModel) -> np.ndarray:
-    """Remove lens distortion from an image, keeping the same camera matrix.
-
-    Parameters
-    ----------
-    image : ndarray
-        Grey or colour image of the calibrated size.
-    calibration : CameraCalibration or CameraModel
-
-    Returns
-    -------
-    ndarray
-        The image an ideal pinhole camera with the same ``K`` would see (bilinear resampling).
-    """
-    k, d = _km_dist(calibration)
-    img = np.asarray(image)
-    return cv2.undistort(img, k, d, None, k)
-
-
-def undistort_points(points_px: np.ndarray,
-                     calibration: CameraCalibration | CameraModel) -> np.ndarray:
-    """Map distorted pixel coordinates to ideal (undistorted) pixel coordinates.
-
-    Parameters
-    ----------
-    points_px : (N, 2) array_like
-        Pixel coordinates in the raw image, px.
-    calibration : CameraCalibration or CameraModel
-
-    Returns
-    -------
-    (N, 2) ndarray
-        Ideal pinhole pixel coordinates under the same camera matrix, px.
-    """
-    k, d = _km_dist(calibration)
-    pts = np.asarray(points_px, dtype=np.float64)
-    if pts.ndim == 1 and pts.shape[0] == 2:
-        pts = pts[None]
-    if pts.ndim != 2 or pts.shape[1] != 2:
-        raise ValueError(f"points_px must have shape (N, 2), got {np.shape(points_px)}")
-    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-    out = cv2.undistortPoints(pts.reshape(-1, 1, 2), k, d, None, None, k, crit)
-    return out.reshape(-1, 2)
-
-
-def draw_chessboard(image: np.ndarray, corners_px: np.ndarray,
-                    pattern_size: tuple[int, int]) -> np.ndarray:
-    """Colour copy of ``image`` with the detected corners drawn (``cv2.drawChessboardCorners``)."""
-    img = np.asarray(image)
-    vis = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img.copy()
-    cv2.drawChessboardCorners(vis, tuple(pattern_size),
-                              np.asarray(corners_px, np.float32).reshape(-1, 1, 2), True)
-    return vis
-
-
 # --------------------------------------------------------------------------------------------
 # figures
 
 
-def plot_detected_corners(images: Sequence[np.ndarray], calibration: CameraCalibration,
-                          n_views: int = 4, titles: Sequence[str] | None = None):
-    """Figure (Fig 2.4 style): detected chessboard corners on the first ``n_views`` used views.
-
-    Parameters
-    ----------
-    images : sequence of ndarray
-        The used views, in the order of ``calibration.used_views`` (grey or colour arrays).
-    calibration : CameraCalibration
-        Must carry ``image_points_px`` (a fresh :func:`calibrate_chessboard` result).
-    n_views : int
-        Number of panels (at most the number of used views).
-    titles : sequence of str, optional
-        Panel titles (default: view names and per-view RMS).
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-    """
-    import matplotlib.pyplot as plt
-
-    if calibration.image_points_px is None:
-        raise ValueError("calibration has no image_points_px "
-                         "(a loaded calibration has none; recalibrate)")
-    n = min(n_views, len(images), calibration.n_views)
-    cols = min(n, 3)
-    rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows), squeeze=False)
-    for i, ax in enumerate(axes.ravel()):
-        ax.axis("off")
-        if i >= n:
-            continue
-        vis = draw_chessboard(images[i], calibration.image_points_px[i], calibration.pattern_size)
-        ax.imshow(cv2.cvtColor(vis, cv2.COLOR_BGR2RGB))
-        name = titles[i] if titles else Path(calibration.used_views[i]).name
-        ax.set_title(f"{name}: {calibration.per_view_errors_px[i]:.3f} px", fontsize=9)
-    fig.tight_layout()
-    return fig
-
-
-def plot_undistortion(image: np.ndarray, calibration: CameraCalibration | CameraModel,
-                      title: str = ""):
-    """Before/after figure: raw image and :func:`undistort` output, with a straight-line grid.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-    """
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.9))
-    after = undistort(image, calibration)
-    for ax, img, t in zip(axes, (image, after), ("raw (distorted)", "undistorted")):
-        ax.imshow(img, cmap="gray", vmin=0, vmax=255)
-        h, w = img.shape[:2]
-        for x in np.linspace(0, w - 1, 9):
-            ax.axvline(x, color="C1", lw=0.5, alpha=0.6)
-        for y in np.linspace(0, h - 1, 7):
-            ax.axhline(y, color="C1", lw=0.5, alpha=0.6)
-        ax.set_title(f"{title} {t}".strip(), fontsize=9)
-        ax.axis("off")
-    fig.tight_layout()
-    return fig
