@@ -115,7 +115,7 @@ class DeviceErrorCode(DeviceError):
     Attributes
     ----------
     code : ErrorCode or int
-        The firmware's error code (:class:`cflab.hardware.protocol.ErrorCode`).
+        The firmware's error code (:class:`cflab.hardware.uno_protocol.ErrorCode`).
     seq : int
         Sequence number of the request.
     command : str

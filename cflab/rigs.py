@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from cflab.config import RigConfig, load_config
-from cflab.config.twins import ManipulatorConfig
+from cflab.config.control_twins import ManipulatorConfig
 from cflab.devices import Rig
 
 __all__ = ["open_rig", "open_manipulator_rig"]
@@ -98,10 +98,10 @@ def open_manipulator_rig(config: ManipulatorConfig | None = None, *, three_d: bo
     Parameters
     ----------
     config : ManipulatorConfig, optional
-        The plant (:class:`cflab.config.twins.ManipulatorConfig`); default its defaults.
+        The plant (:class:`cflab.config.control_twins.ManipulatorConfig`); default its defaults.
     three_d : bool
         Open the 3D twin (handle roll, knob, EM tracker, camera mount); ``options`` then take
-        ``tracking``, ``imaging`` (:class:`~cflab.config.twins.AdaptiveImagingConfig`),
+        ``tracking``, ``imaging`` (:class:`~cflab.config.control_twins.AdaptiveImagingConfig`),
         ``roll_rad``, ``knob_rad``.
     rig_config : RigConfig, optional
         Catheter, camera and contact of the rig (default the twin's defaults).

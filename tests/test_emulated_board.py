@@ -11,10 +11,10 @@ import pytest
 
 from cflab.config import SerialPortConfig, StageConfig
 from cflab.devices import DeviceError, LinkLostError
-from cflab.hardware import protocol as P
+from cflab.hardware import uno_protocol as P
 from cflab.hardware.emulators.uno import EmulatedBoard
-from cflab.hardware.protocol import ErrorCode
 from cflab.hardware.serial_link import SerialLink
+from cflab.hardware.uno_protocol import ErrorCode
 from tests.firmware.fuzzcases import ModelState, make_case
 
 

@@ -9,9 +9,8 @@ import pytest
 
 from cflab.config import SerialPortConfig, StageConfig
 from cflab.devices import Heartbeat, InsertionMotor, LinkLostError, Stage, TravelLimitError
-from cflab.hardware import protocol as P
+from cflab.hardware import uno_protocol as P
 from cflab.hardware.emulators.uno import EmulatedBoard
-from cflab.hardware.protocol import ErrorCode
 from cflab.hardware.serial_link import (
     DeviceErrorCode,
     DeviceTravelLimitError,
@@ -19,6 +18,7 @@ from cflab.hardware.serial_link import (
     SerialLink,
     stage_limits_steps,
 )
+from cflab.hardware.uno_protocol import ErrorCode
 
 FAST_STAGE = StageConfig(step_rate_hz=5000.0, settle_s=0.0)
 

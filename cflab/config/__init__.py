@@ -1,8 +1,8 @@
 """Rig configuration: frozen, validated dataclasses, loadable from and savable to TOML or JSON.
 
-* :mod:`cflab.config.rig` — the physical rig: camera, catheter, contact, stage, sensor and
+* :mod:`cflab.config.rig_config` — the physical rig: camera, catheter, contact, stage, sensor and
   :class:`RigConfig`;
-* :mod:`cflab.config.hardware` — the real bench's ``[hardware]`` section (serial link, DAQ,
+* :mod:`cflab.config.hardware_section` — the real bench's ``[hardware]`` section (serial link, DAQ,
   camera device, servos);
 * :mod:`cflab.config.io` — :func:`load_config` / :func:`save_config` (TOML, JSON).
 
@@ -22,7 +22,7 @@ Traceback (most recent call last):
 cflab.exceptions.ConfigError: stage.lead_m must be > 0, got -1.0
 """
 
-from cflab.config.hardware import (
+from cflab.config.hardware_section import (
     DAQ_DRIVERS,
     DAQ_TERMINALS,
     DAQ_TIMINGS,
@@ -39,7 +39,7 @@ from cflab.config.hardware import (
     ServosConfig,
 )
 from cflab.config.io import config_from_dict, config_to_dict, load_config, save_config
-from cflab.config.rig import (
+from cflab.config.rig_config import (
     BACKENDS,
     CameraConfig,
     CatheterConfig,

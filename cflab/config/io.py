@@ -17,7 +17,7 @@ from typing import Any
 
 import tomli_w
 
-from cflab.config.rig import RigConfig
+from cflab.config.rig_config import RigConfig
 from cflab.exceptions import ConfigError
 
 __all__ = ["config_to_dict", "config_from_dict", "load_config", "save_config"]

@@ -272,7 +272,7 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
 
     >>> from cflab import PDConfig, open_manipulator_rig, run_loop
     >>> from cflab.control import TruthFrameEstimator, step_reference
-    >>> from cflab.config.twins import ManipulatorConfig
+    >>> from cflab.config.control_twins import ManipulatorConfig
     >>> with open_manipulator_rig(ManipulatorConfig(render=False), seed=0) as rig:
     ...     res = run_loop(rig, TruthFrameEstimator(0.005, 0), step_reference(0.2, 2.0),
     ...                    PDConfig(kp_pwm_per_N=1300.0, kd_pwm_s_per_N=35.0))

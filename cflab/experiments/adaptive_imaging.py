@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from cflab.config.twins import AdaptiveImagingConfig, ManipulatorConfig
+from cflab.config.control_twins import AdaptiveImagingConfig, ManipulatorConfig
 from cflab.rigs import open_manipulator_rig
 
 __all__ = ["sweep", "roll_sweep", "knob_sweep", "roll_run", "summary_metrics", "ROLLS_DEG",

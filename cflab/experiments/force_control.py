@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cflab.config.twins import ManipulatorConfig
+from cflab.config.control_twins import ManipulatorConfig
 from cflab.control.loop import ControlResult, SafetyConfig, TruthFrameEstimator, run_loop
 from cflab.control.pd import PDConfig
 from cflab.control.performance import rms_error, step_metrics

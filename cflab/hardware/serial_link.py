@@ -30,8 +30,8 @@ import serial
 from cflab.config import HeartbeatDriveConfig, SerialPortConfig, StageConfig
 from cflab.devices import DeviceError, LinkLostError, TravelLimitError
 from cflab.exceptions import DeviceErrorCode, DeviceTravelLimitError, ProtocolVersionError  # noqa: F401
-from cflab.hardware import protocol as P
-from cflab.hardware.protocol import ErrorCode, Reply
+from cflab.hardware import uno_protocol as P
+from cflab.hardware.uno_protocol import ErrorCode, Reply
 
 __all__ = [
     "SerialLink",
@@ -222,7 +222,7 @@ class SerialLink:
         Parameters
         ----------
         cmd : str
-            Command word (see :data:`cflab.hardware.protocol.COMMAND_ARITY`).
+            Command word (see :data:`cflab.hardware.uno_protocol.COMMAND_ARITY`).
         *args : int
             Its integer arguments.
         timeout_s : float, optional

@@ -43,7 +43,7 @@ import numpy as np
 
 from cflab._validation import NONNEG
 from cflab.config import RigConfig
-from cflab.config.twins import WAVEFORMS, ManipulatorConfig
+from cflab.config.control_twins import WAVEFORMS, ManipulatorConfig
 from cflab.devices import DeviceError, LinkLostError, Rig, SimClock
 from cflab.sim.mechanics import ContactFace, RodContactSolver
 

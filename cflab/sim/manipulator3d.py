@@ -46,7 +46,7 @@ from collections import OrderedDict
 import numpy as np
 
 from cflab.config import RigConfig
-from cflab.config.twins import AdaptiveImagingConfig
+from cflab.config.control_twins import AdaptiveImagingConfig
 from cflab.devices import Rig
 from cflab.imaging.frames import (
     Pose,

@@ -1,8 +1,9 @@
 """Seeded fuzz cases for the request parser, with the reference model's expected replies.
 
 Each case is one or more lines (bytes ending in ``\\n``) that must all be *rejected*: the model
-(:mod:`cflab.hardware.protocol`, the same rules as the firmware) gives the ``(seq, code)`` of every
-error reply the board must send. Cases the model would execute are re-drawn, so a correct board
+(:mod:`cflab.hardware.uno_protocol`, the same rules as the firmware) gives the ``(seq, code)``
+of every error reply the board must send. Cases the model would execute are re-drawn, so a
+correct board
 never actuates anything while it is fed these.
 """
 
@@ -11,8 +12,8 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass, field
 
-from cflab.hardware import protocol as P
-from cflab.hardware.protocol import ErrorCode
+from cflab.hardware import uno_protocol as P
+from cflab.hardware.uno_protocol import ErrorCode
 
 KINDS = ("bitflip", "truncate", "garbage", "overlong", "framed", "edit", "crcdigit", "multi")
 

@@ -16,9 +16,9 @@ import serial
 
 from cflab.config import SerialPortConfig
 from cflab.devices import TravelLimitError
-from cflab.hardware import protocol as P
-from cflab.hardware.protocol import ErrorCode
+from cflab.hardware import uno_protocol as P
 from cflab.hardware.serial_link import DeviceErrorCode, DeviceTravelLimitError, SerialLink
+from cflab.hardware.uno_protocol import ErrorCode
 
 from .fuzzcases import ModelState, make_case
 from .simboard import F_CPU_HZ, PORTB, PORTD, SimBoard

@@ -2,8 +2,9 @@
 
 :class:`EmulatedBoard` opens a pty pair (:func:`os.openpty`) and answers the line protocol of
 ``firmware/PROTOCOL.md`` from a background thread with the firmware's parser rules
-(:mod:`cflab.hardware.protocol`), codes, duplicate-sequence cache, motor watchdog and a simulated
-stage (moves take ``|n| / step_rate_hz`` plus the settle delay of wall-clock time). Point a
+(:mod:`cflab.hardware.uno_protocol`), codes, duplicate-sequence cache, motor watchdog and a
+simulated stage (moves take ``|n| / step_rate_hz`` plus the settle delay of wall-clock time).
+Point a
 :class:`cflab.hardware.serial_link.SerialLink` at :attr:`EmulatedBoard.port` to get a virtual
 bench without hardware; the optional callbacks let a digital twin follow the stage and motor.
 
@@ -22,9 +23,9 @@ import tty
 from dataclasses import dataclass
 from typing import Callable
 
-from cflab.hardware import protocol as P
+from cflab.hardware import uno_protocol as P
 from cflab.hardware.emulators._pty import PtyDevice
-from cflab.hardware.protocol import ErrorCode
+from cflab.hardware.uno_protocol import ErrorCode
 
 __all__ = ["EmulatedBoard", "BoardFaults"]
 

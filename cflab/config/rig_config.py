@@ -1,6 +1,6 @@
 """The rig's physical sections: camera placement, catheter, contact, stage, sensor, and the
 :class:`RigConfig` that bundles them (with the optional ``[hardware]`` section of
-:mod:`cflab.config.hardware`).
+:mod:`cflab.config.hardware_section`).
 
 Every quantity is in SI units with the unit in the field name. Construction validates each field
 (:class:`cflab._validation.Validated`) and raises :class:`cflab.exceptions.ConfigError` (a
@@ -26,7 +26,7 @@ from cflab._validation import (
     check,
 )
 from cflab.camera import CameraModel
-from cflab.config.hardware import HardwareConfig
+from cflab.config.hardware_section import HardwareConfig
 
 __all__ = ["CameraConfig", "CatheterConfig", "ContactConfig", "StageConfig", "SensorConfig",
            "RigConfig", "BACKENDS"]

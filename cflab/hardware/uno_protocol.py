@@ -18,7 +18,7 @@ import re
 from dataclasses import dataclass
 from enum import IntEnum
 
-from cflab.config.hardware import WATCHDOG_MS, WATCHDOG_RANGE_MS
+from cflab.config.hardware_section import WATCHDOG_MS, WATCHDOG_RANGE_MS
 from cflab.exceptions import ReplyParseError, RequestError
 
 __all__ = [
