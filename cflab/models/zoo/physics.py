@@ -1,0 +1,313 @@
+"""Inverse elastica: the tip force whose elastica matches an observed centreline.
+
+Per frame, the observed sub-pixel centreline (in bending-plane metres, through the rig
+geometry) gives points ``P_k`` on the shaft and the visible tip ``T``. For a trial force ``F``
+the forward model (:func:`cflab.mechanics_model.solve_rod`, with its exact force sensitivities)
+gives the centreline ``C(s; F)``; the residuals are
+
+* each point's signed distance to the model curve along the curve's normal, and
+* the visible tip minus the model tip ``C(L) + r_cap · t(L)`` (2 components),
+
+all divided by the point noise ``σ``. Levenberg–Marquardt on ``F`` (analytic Jacobian: the
+normal component of ``dC/dF`` at the closest point). When the rig knows its contact face
+(``geometry.contact``), a prior keeps the force inside the Coulomb cone of that face:
+``F·t_face ~ N(0, (μ F·n_face / 2)²)`` — the cone's edge is two standard deviations.
+
+Uncertainty: ``cov(F) = s² (JᵀJ)⁻¹`` with ``s²`` the reduced chi² of the shape residuals; the
+shape-only covariance (without the prior) is what quantifies how weakly the axial component is
+identified by the shape alone.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from cflab.mechanics_model import DEFAULT_STEPS, _solve
+
+__all__ = ["InverseElastica", "FrameFit"]
+
+
+@numba.njit(cache=True)
+def _total_sens(sens, d0, dfx, dfy, dn, dth):
+    g0 = -dfx / d0
+    g1 = -dfy / d0
+    for i in range(sens.shape[0]):
+        for c in range(2):
+            dn[i, c, 0] = sens[i, 1, c] + g0 * sens[i, 0, c]
+            dn[i, c, 1] = sens[i, 2, c] + g1 * sens[i, 0, c]
+        dth[i, 0] = sens[i, 1, 2] + g0 * sens[i, 0, 2]
+        dth[i, 1] = sens[i, 2, 2] + g1 * sens[i, 0, 2]
+
+
+@numba.njit(cache=True)
+def _residuals(nodes, dn, dth, P, T, cap, r, J):
+    """Residuals (obs − model) and model Jacobian rows d model / dF, unscaled (metres)."""
+    n_seg = nodes.shape[0] - 1
+    K = P.shape[0]
+    for k in range(K):
+        px, py = P[k, 0], P[k, 1]
+        best = 1e300
+        bj = 0
+        bt = 0.0
+        for j in range(n_seg):
+            ax, ay = nodes[j, 0], nodes[j, 1]
+            ex, ey = nodes[j + 1, 0] - ax, nodes[j + 1, 1] - ay
+            ll = ex * ex + ey * ey
+            t = ((px - ax) * ex + (py - ay) * ey) / ll
+            if t < 0.0:
+                t = 0.0
+            elif t > 1.0:
+                t = 1.0
+            dx = px - ax - t * ex
+            dy = py - ay - t * ey
+            d2 = dx * dx + dy * dy
+            if d2 < best:
+                best = d2
+                bj = j
+                bt = t
+        ax, ay = nodes[bj, 0], nodes[bj, 1]
+        ex, ey = nodes[bj + 1, 0] - ax, nodes[bj + 1, 1] - ay
+        ln = math.sqrt(ex * ex + ey * ey)
+        nx, ny = -ey / ln, ex / ln
+        cx, cy = ax + bt * ex, ay + bt * ey
+        # the arc bows off its chord, away from its centre, by its sagitta (turn: dθ)
+        turn = nodes[bj + 1, 2] - nodes[bj, 2]
+        r[k] = nx * (px - cx) + ny * (py - cy) + 0.5 * turn * ln * bt * (1.0 - bt)
+        for p in range(2):
+            gx = (1.0 - bt) * dn[bj, 0, p] + bt * dn[bj + 1, 0, p]
+            gy = (1.0 - bt) * dn[bj, 1, p] + bt * dn[bj + 1, 1, p]
+            J[k, p] = nx * gx + ny * gy
+    # tip (nodes[:, 2] is the tangent angle)
+    th = nodes[n_seg, 2]
+    c, s = math.cos(th), math.sin(th)
+    r[K] = T[0] - (nodes[n_seg, 0] + cap * c)
+    r[K + 1] = T[1] - (nodes[n_seg, 1] + cap * s)
+    for p in range(2):
+        J[K, p] = dn[n_seg, 0, p] - cap * s * dth[n_seg, p]
+        J[K + 1, p] = dn[n_seg, 1, p] + cap * c * dth[n_seg, p]
+
+
+@numba.njit(cache=True)
+def _forward(F0, F1, L, ei, a, n, m0, use, nodes3, sens, dn, dth):
+    m0, ok, d0, dfx, dfy = _solve(F0, F1, L, ei, a, n, m0, use, nodes3, sens, 1e-12)
+    if ok:
+        _total_sens(sens, d0, dfx, dfy, dn, dth)
+    return m0, ok
+
+
+@numba.njit(cache=True)
+def _cost(r, K, sigma, F0, F1, prior, tf, st):
+    c = 0.0
+    for k in range(K + 2):
+        c += (r[k] / sigma) ** 2
+    if prior:
+        pr = (F0 * tf[0] + F1 * tf[1]) / st
+        c += pr * pr
+    return c
+
+
+@numba.njit(cache=True)
+def _fit_frame(P, T, cap, L, ei, a, n, F_init, sigma, prior, nf, tf, mu, max_iter, out):
+    """Levenberg–Marquardt on F. out: F0, F1, m0, ok, iterations, rss_shape, A_shape (3),
+    A_full (3) (upper triangles of the normal matrices, whitened)."""
+    K = P.shape[0]
+    nodes3 = np.empty((n + 1, 3))
+    sens = np.empty((n + 1, 3, 3))
+    dn = np.empty((n + 1, 2, 2))
+    dth = np.empty((n + 1, 2))
+    r = np.empty(K + 2)
+    J = np.empty((K + 2, 2))
+    F0, F1 = F_init[0], F_init[1]
+    m0, ok = _forward(F0, F1, L, ei, a, n, 0.0, False, nodes3, sens, dn, dth)
+    if not ok:
+        out[3] = 0.0
+        return
+    _residuals(nodes3, dn, dth, P, T, cap, r, J)
+    lam = 1e-3
+    it = 0
+    a00 = a01 = a11 = 0.0
+    for it in range(max_iter):
+        a00 = a01 = a11 = 0.0
+        g0 = g1 = 0.0
+        for k in range(K + 2):
+            j0, j1, rk = J[k, 0] / sigma, J[k, 1] / sigma, r[k] / sigma
+            a00 += j0 * j0
+            a01 += j0 * j1
+            a11 += j1 * j1
+            g0 += j0 * rk
+            g1 += j1 * rk
+        # prior width from the current normal force, held fixed within the iteration
+        st = mu * max(F0 * nf[0] + F1 * nf[1], 0.002) / 2.0
+        cost = _cost(r, K, sigma, F0, F1, prior, tf, st)
+        if prior:
+            pr = -(F0 * tf[0] + F1 * tf[1]) / st
+            q0, q1 = tf[0] / st, tf[1] / st
+            a00 += q0 * q0
+            a01 += q0 * q1
+            a11 += q1 * q1
+            g0 += q0 * pr
+            g1 += q1 * pr
+        accepted = False
+        for _t in range(12):
+            b00 = a00 * (1.0 + lam)
+            b11 = a11 * (1.0 + lam)
+            det = b00 * b11 - a01 * a01
+            if det <= 0.0:
+                lam *= 10.0
+                continue
+            d0 = (b11 * g0 - a01 * g1) / det
+            d1 = (-a01 * g0 + b00 * g1) / det
+            dmax = max(abs(d0), abs(d1))
+            if dmax > 0.1:
+                d0 *= 0.1 / dmax
+                d1 *= 0.1 / dmax
+            m_try, ok_try = _forward(F0 + d0, F1 + d1, L, ei, a, n, m0, True, nodes3, sens, dn,
+                                     dth)
+            if ok_try:
+                _residuals(nodes3, dn, dth, P, T, cap, r, J)
+                c_try = _cost(r, K, sigma, F0 + d0, F1 + d1, prior, tf, st)
+                if c_try <= cost:
+                    F0 += d0
+                    F1 += d1
+                    m0 = m_try
+                    cost = c_try
+                    lam = max(lam * 0.3, 1e-7)
+                    accepted = True
+                    break
+            lam *= 10.0
+        if not accepted:
+            # restore the model at the current F (residuals/Jacobian of the last trial)
+            _forward(F0, F1, L, ei, a, n, m0, True, nodes3, sens, dn, dth)
+            _residuals(nodes3, dn, dth, P, T, cap, r, J)
+            break
+        if max(abs(d0), abs(d1)) < 1e-7:
+            break
+    # final normal matrices at the solution
+    a00 = a01 = a11 = 0.0
+    rss = 0.0
+    for k in range(K + 2):
+        j0, j1 = J[k, 0] / sigma, J[k, 1] / sigma
+        a00 += j0 * j0
+        a01 += j0 * j1
+        a11 += j1 * j1
+        rss += (r[k] / sigma) ** 2
+    out[0], out[1], out[2], out[3], out[4], out[5] = F0, F1, m0, 1.0, it + 1, rss
+    out[6], out[7], out[8] = a00, a01, a11
+    if prior:
+        st = mu * max(F0 * nf[0] + F1 * nf[1], 0.002) / 2.0
+        q0, q1 = tf[0] / st, tf[1] / st
+        a00 += q0 * q0
+        a01 += q0 * q1
+        a11 += q1 * q1
+    out[9], out[10], out[11] = a00, a01, a11
+
+
+@numba.njit(cache=True)
+def _forward_residuals(P, T, cap, L, ei, a, n, F0, F1, r):
+    """Residuals (K + 2, metres) of the model with a known force (for calibration fits)."""
+    nodes3 = np.empty((n + 1, 3))
+    sens = np.empty((n + 1, 3, 3))
+    dn = np.empty((n + 1, 2, 2))
+    dth = np.empty((n + 1, 2))
+    J = np.empty((P.shape[0] + 2, 2))
+    m0, ok = _forward(F0, F1, L, ei, a, n, 0.0, False, nodes3, sens, dn, dth)
+    if not ok:
+        r[:] = 1.0
+        return
+    _residuals(nodes3, dn, dth, P, T, cap, r, J)
+
+
+class FrameFit:
+    """One frame's estimate: ``force_N`` (2,), ``std_N`` (2,) (with the contact prior when
+    used), ``std_shape_N`` (2,) (shape alone), ``corr_shape`` (fx–fy correlation of the shape-only
+    covariance), ``rms_m`` (shape residual RMS), ``iterations``, ``ok``."""
+
+    __slots__ = ("force_N", "std_N", "std_shape_N", "corr_shape", "rms_m", "iterations", "ok")
+
+    def __init__(self, force_N, std_N, std_shape_N, corr_shape, rms_m, iterations, ok):
+        self.force_N = force_N
+        self.std_N = std_N
+        self.std_shape_N = std_shape_N
+        self.corr_shape = corr_shape
+        self.rms_m = rms_m
+        self.iterations = iterations
+        self.ok = ok
+
+
+def _cov(a00, a01, a11, s2):
+    det = a00 * a11 - a01 * a01
+    if det <= 0:
+        return np.array([np.inf, np.inf]), 0.0
+    c00, c11, c01 = a11 / det * s2, a00 / det * s2, -a01 / det * s2
+    return np.sqrt([c00, c11]), c01 / math.sqrt(c00 * c11)
+
+
+class InverseElastica:
+    """Inverse elastica of one catheter (the numerical core of the ``elastica`` estimator).
+
+    Parameters
+    ----------
+    length_m, ei_Nm2, stiffening_m : float
+        The catheter.
+    cap_m : float
+        Visible tip beyond the centreline's end (one shaft radius), m.
+    sigma_m : float
+        Point noise used to weight the residuals (and the prior against them), m.
+    face_angle_deg, mu : float or None
+        Contact face and friction (prior on the force direction), or None.
+    n_steps : int
+        RK4 steps of the forward model.
+    """
+
+    def __init__(self, length_m, ei_Nm2, stiffening_m=0.0, cap_m=0.0, sigma_m=5e-6,
+                 face_angle_deg=None, mu=None, n_steps=DEFAULT_STEPS, max_iter=30):
+        self.length_m = float(length_m)
+        self.ei_Nm2 = float(ei_Nm2)
+        self.stiffening_m = float(stiffening_m)
+        self.cap_m = float(cap_m)
+        self.sigma_m = float(sigma_m)
+        self.n_steps = int(n_steps)
+        self.max_iter = int(max_iter)
+        self.prior = face_angle_deg is not None and mu is not None
+        ang = math.radians(face_angle_deg or 0.0)
+        self.nf = np.array([-math.sin(ang), math.cos(ang)])
+        self.tf = np.array([math.cos(ang), math.sin(ang)])
+        self.mu = float(mu or 0.0)
+
+    def initial_force(self, T) -> np.ndarray:
+        """Small-deflection guess from the tip's lateral offset (3 EI y / L³)."""
+        fy = 3.0 * self.ei_Nm2 * float(T[1]) / self.length_m ** 3
+        if self.prior and abs(self.nf[1]) > 0.2:
+            return fy / self.nf[1] * self.nf
+        return np.array([0.0, fy])
+
+    def fit(self, P, T, F_init=None) -> FrameFit:
+        """Fit one frame: ``P`` (K, 2) shaft points and ``T`` (2,) visible tip, metres."""
+        P = np.ascontiguousarray(P, dtype=float)
+        T = np.asarray(T, dtype=float)
+        F0 = self.initial_force(T) if F_init is None else np.asarray(F_init, float)
+        out = np.zeros(12)
+        _fit_frame(P, T, self.cap_m, self.length_m, self.ei_Nm2, self.stiffening_m,
+                   self.n_steps, F0, self.sigma_m, self.prior, self.nf, self.tf, self.mu,
+                   self.max_iter, out)
+        if out[3] == 0.0:
+            nan2 = np.full(2, np.nan)
+            return FrameFit(nan2, nan2, nan2, np.nan, np.nan, 0, False)
+        dof = max(len(P) + 2 - 2, 1)
+        s2 = max(out[5] / dof, 1e-12)
+        std_shape, corr = _cov(out[6], out[7], out[8], s2)
+        std, _ = _cov(out[9], out[10], out[11], s2)
+        rms = math.sqrt(out[5] / (len(P) + 2)) * self.sigma_m
+        return FrameFit(out[:2].copy(), std, std_shape, corr, rms, int(out[4]), True)
+
+    def residuals(self, P, T, force_N) -> np.ndarray:
+        """Shape residuals (K + 2,) in metres of the model with a known force."""
+        P = np.ascontiguousarray(P, dtype=float)
+        r = np.empty(len(P) + 2)
+        _forward_residuals(P, np.asarray(T, float), self.cap_m, self.length_m, self.ei_Nm2,
+                           self.stiffening_m, self.n_steps, float(force_N[0]),
+                           float(force_N[1]), r)
+        return r
