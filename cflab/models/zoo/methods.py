@@ -1,0 +1,721 @@
+"""The estimator zoo: seven force estimators behind one scikit-learn-style interface.
+
+Every method has ``fit(data, y=None, *, val=None)`` (``data``: a data-set folder, a
+:class:`cflab.dataset.Dataset`, a :class:`~cflab.models.zoo.observe.Frames` or a list of
+frames; ``y`` the (n, 2) forces in N, read from the data set when omitted; ``val`` optional
+``(Frames, y)`` for early stopping), ``predict(data) -> (n, 2)``, ``predict_one(image) -> (2,)``,
+``get_params()``, ``save(folder)`` and :func:`load_estimator` (JSON/NPZ/``.keras``, no pickle;
+only ``cnn`` imports TensorFlow to load).
+
+===================  =====================================================================
+``ann``              the chapter-4 estimator (Algorithm 1 skip 10 → one hidden layer, Keras)
+``svr``              linear SVR per axis on Algorithm 1 skip 5 (Table 3.1 row 10)
+``poly_svr``         polynomial y(x) of the calibrated centreline (+ tip) → RBF SVR per axis
+``bezier_ann``       quintic Bézier control points of the calibrated centreline → small MLP
+``elastica``         inverse elastica, zero training; ``fit`` refines EI and the clamp pose
+``elastica_residual`` elastica + kernel-ridge correction (shape features + physics estimate)
+``cnn``              small Keras CNN on a 4×-down-sampled region of interest around the shaft
+===================  =====================================================================
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cflab import __version__
+from cflab._io import atomic_write_text
+from cflab.models.zoo.geometry import RigGeometry, load_geometry
+from cflab.models.zoo.observe import DOWNSAMPLE, Frames, as_frames, observe_frame, shaft_points
+from cflab.models.zoo.physics import InverseElastica
+
+__all__ = ["METHODS", "ZooEstimator", "make_estimator", "load_estimator", "is_zoo_folder",
+           "evaluate_zoo", "shape_features"]
+
+log = logging.getLogger(__name__)
+
+ZOO_FILE = "zoo.json"
+
+
+# ---------------------------------------------------------------------------- base class
+class ZooEstimator:
+    """Common interface (see the module docstring). Subclasses set ``method`` and
+    ``_param_defaults`` and implement ``_fit``, ``_predict_frames``, ``_save``, ``_load``."""
+
+    method = ""
+    needs_geometry = False
+    _param_defaults: dict = {}
+
+    def __init__(self, geometry=None, **params):
+        unknown = sorted(set(params) - set(self._param_defaults))
+        if unknown:
+            raise ValueError(f"{self.method}: unknown parameter(s) {unknown}; expected some of "
+                             f"{sorted(self._param_defaults)}")
+        self.geometry = None if geometry is None else load_geometry(geometry)
+        self.params = {**self._param_defaults, **params}
+        self.meta: dict = {}
+
+    def get_params(self, deep: bool = True) -> dict:
+        return {"geometry": self.geometry, **self.params}
+
+    def set_params(self, **params):
+        for k, v in params.items():
+            if k == "geometry":
+                self.geometry = None if v is None else load_geometry(v)
+            elif k in self._param_defaults:
+                self.params[k] = v
+            else:
+                raise ValueError(f"{self.method}: unknown parameter {k!r}")
+        return self
+
+    # ------------------------------------------------------------------ fit / predict
+    def fit(self, data, y=None, *, val=None, n_jobs: int = 2):
+        frames, y_ds, _ = as_frames(data, n_jobs=n_jobs)
+        if y is None:
+            y = y_ds
+        if self.geometry is None and self.needs_geometry:
+            if isinstance(data, (str, Path)) or hasattr(data, "path"):
+                self.geometry = load_geometry(getattr(data, "path", data))
+            else:
+                raise ValueError(f"{self.method} needs the rig geometry: pass geometry= "
+                                 "(geometry.json, a data-set folder or a RigGeometry)")
+        y = np.zeros((0, 2)) if y is None else np.asarray(y, float).reshape(-1, 2)
+        if len(y) != len(frames):
+            raise ValueError(f"{len(frames)} frames but {len(y)} force rows")
+        ok = frames.found()
+        if (~ok).any():
+            log.warning("%s: %d frame(s) without a catheter left out of the fit", self.method,
+                        int((~ok).sum()))
+        frames, y = frames.subset(np.flatnonzero(ok)), y[ok]
+        if val is not None:
+            vf, vy = val
+            vok = vf.found()
+            val = (vf.subset(np.flatnonzero(vok)), np.asarray(vy, float)[vok])
+        t0 = time.perf_counter()
+        self._fit(frames, y, val)
+        self.meta.update(method=self.method, n_train=int(len(y)),
+                         fit_s=round(time.perf_counter() - t0, 3), cflab_version=__version__)
+        return self
+
+    def predict(self, data, *, n_jobs: int = 2) -> np.ndarray:
+        """(n, 2) forces, N (NaN rows where the catheter is not found)."""
+        frames, _, _ = as_frames(data, n_jobs=n_jobs)
+        out = np.full((len(frames), 2), np.nan)
+        ok = frames.found()
+        if ok.any():
+            out[ok] = self._predict_frames(frames.subset(np.flatnonzero(ok)))
+        return out
+
+    def predict_one(self, image) -> np.ndarray:
+        """Force (fx_N, fy_N) of one frame, shape (2,) — the per-frame latency path."""
+        o = observe_frame(image)
+        return self._predict_frames(Frames([o], image.shape[1::-1]))[0]
+
+    @property
+    def n_params(self) -> int:
+        """Fitted (trainable) parameters."""
+        return int(getattr(self, "n_params_", 0))
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path) -> Path:
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        self._save(path)
+        if self.geometry is not None:
+            self.geometry.save(path / "geometry.json")
+        info = {"method": self.method, "params": self.params, "n_params": self.n_params,
+                "meta": self.meta, "cflab_version": __version__}
+        atomic_write_text(path / ZOO_FILE, json.dumps(info, indent=2, default=_jsonable) + "\n")
+        return path
+
+    @classmethod
+    def _from_folder(cls, path: Path, info: dict):
+        geom = (load_geometry(path / "geometry.json")
+                if (path / "geometry.json").is_file() else None)
+        est = cls(geometry=geom, **info.get("params", {}))
+        est.meta = dict(info.get("meta", {}))
+        est.n_params_ = int(info.get("n_params", 0))
+        est._load(path)
+        return est
+
+    # subclass hooks
+    def _fit(self, frames, y, val):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def _predict_frames(self, frames) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def _save(self, path: Path) -> None:
+        pass
+
+    def _load(self, path: Path) -> None:
+        pass
+
+
+def _jsonable(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, RigGeometry):
+        return o.to_dict()
+    raise TypeError(f"cannot serialise {type(o).__name__}")
+
+
+def _val_split(n: int, seed: int, frac: float = 0.2):
+    perm = np.random.default_rng(seed).permutation(n)
+    n_val = max(1, int(round(frac * n))) if n >= 5 else 0
+    return perm[n_val:], perm[:n_val]
+
+
+# ---------------------------------------------------------------------------- thesis models
+class _ThesisFeatureEstimator(ZooEstimator):
+    """``ann`` and ``svr``: the thesis's Algorithm 1 features and its networks/SVRs, wrapped
+    as a :class:`cflab.models.estimator.ForceEstimator` (the same folder format inside)."""
+
+    config_no = 0
+    skip = 10
+    _param_defaults = {"seed": 0, "epochs": None}
+
+    def _vectors(self, frames, n_points):
+        from cflab.vision.features import points_to_vector
+
+        return np.stack([points_to_vector(p, n_points, "repeat") for p in frames.a1[self.skip]])
+
+    def _fit(self, frames, y, val):
+        from cflab.models.configs import get_config
+        from cflab.models.estimator import ForceEstimator
+        from cflab.models.splits import Split
+        from cflab.models.training import train_config
+        from cflab.models.workflow import feature_settings_for
+
+        cfg = get_config(self.config_no)
+        n_points = max(len(p) for p in frames.a1[self.skip])
+        X = self._vectors(frames, n_points)
+        if val is None or cfg.method == "SVR":
+            tr, va = _val_split(len(y), self.params["seed"])
+            if cfg.method == "SVR":
+                tr, va = np.arange(len(y)), np.arange(min(len(y), 20))
+            Xall, yall = X, y
+        else:
+            Xv = self._vectors(val[0], n_points)
+            Xall, yall = np.vstack([X, Xv]), np.vstack([y, val[1]])
+            tr, va = np.arange(len(y)), np.arange(len(y), len(yall))
+        split = Split(tr, va, va, int(self.params["seed"]))
+        trained = train_config(cfg, Xall, yall, split, epochs=self.params["epochs"],
+                               random_state=self.params["seed"])
+        settings = feature_settings_for(cfg, n_points=n_points)
+        self.estimator_ = ForceEstimator.from_pipeline(trained.pipeline, settings,
+                                                       meta={"config": cfg.no})
+        net = self.estimator_.net
+        self.n_params_ = int(sum(w.size + b.size for w, b in zip(net.weights, net.biases)))
+
+    def _predict_frames(self, frames):
+        n = self.estimator_.settings.n_points
+        return self.estimator_.predict_features(self._vectors(frames, n))
+
+    def predict_one(self, image):
+        return self.estimator_.predict(image)
+
+    def _save(self, path):
+        self.estimator_.save(path)
+
+    def _load(self, path):
+        from cflab.models.estimator import ForceEstimator
+
+        self.estimator_ = ForceEstimator.load(path)
+
+
+class AnnEstimator(_ThesisFeatureEstimator):
+    method = "ann"
+    config_no = 0
+    skip = 10
+
+
+class SvrEstimator(_ThesisFeatureEstimator):
+    method = "svr"
+    config_no = 10
+    skip = 5
+
+
+# ---------------------------------------------------------------------------- shape features
+def _poly_features(P, T, length_m, degree=5):
+    x = np.concatenate([P[:, 0], [T[0]]]) / length_m
+    yv = np.concatenate([P[:, 1], [T[1]]]) / length_m
+    V = np.vander(x, degree + 1, increasing=True)[:, 1:]  # through the clamp (no constant)
+    c, *_ = np.linalg.lstsq(V, yv, rcond=None)
+    return np.concatenate([c, T / length_m])
+
+
+def _bezier_features(P, T, length_m, degree=5):
+    pts = np.vstack([[0.0, 0.0], P, T]) / length_m
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+    t = s / s[-1]
+    k = np.arange(degree + 1)
+    from math import comb
+
+    B = np.array([comb(degree, i) for i in k]) * t[:, None] ** k * (1 - t[:, None]) ** (degree - k)
+    ctrl, *_ = np.linalg.lstsq(B, pts, rcond=None)
+    return ctrl[1:].ravel()  # the first control point sits at the clamp
+
+
+def shape_features(frames, geometry, kind="poly"):
+    """(n, d) shape descriptors of the calibrated centreline (``poly`` or ``bezier``)."""
+    fn = _poly_features if kind == "poly" else _bezier_features
+    out = []
+    for c in frames.centre:
+        P, T = shaft_points(c, geometry)
+        out.append(fn(P, T, geometry.length_m))
+    return np.asarray(out)
+
+
+class _Standardiser:
+    def __init__(self, X=None):
+        if X is not None:
+            self.mean = X.mean(axis=0)
+            self.scale = X.std(axis=0)
+            self.scale[self.scale == 0] = 1.0
+
+    def __call__(self, X):
+        return (X - self.mean) / self.scale
+
+    def inverse(self, Z):
+        return Z * self.scale + self.mean
+
+    def arrays(self, prefix):
+        return {f"{prefix}_mean": self.mean, f"{prefix}_scale": self.scale}
+
+    @classmethod
+    def from_arrays(cls, z, prefix):
+        s = cls()
+        s.mean, s.scale = z[f"{prefix}_mean"], z[f"{prefix}_scale"]
+        return s
+
+
+def _rbf(A, B, gamma):
+    d2 = (A * A).sum(1)[:, None] + (B * B).sum(1)[None, :] - 2 * A @ B.T
+    return np.exp(-gamma * np.maximum(d2, 0.0))
+
+
+class PolySvrEstimator(ZooEstimator):
+    """Polynomial ``y(x)`` (degree 5, through the clamp) of the calibrated centreline plus the
+    tip position → RBF SVR per axis (scikit-learn ``SVR``; stored as support vectors, predicted
+    in numpy)."""
+
+    method = "poly_svr"
+    needs_geometry = True
+    _param_defaults = {"degree": 5, "C": 10.0, "epsilon": 0.01, "gamma": "scale"}
+
+    def _features(self, frames):
+        return np.asarray([_poly_features(*shaft_points(c, self.geometry),
+                                          self.geometry.length_m, self.params["degree"])
+                           for c in frames.centre])
+
+    def _fit(self, frames, y, val):
+        from sklearn.svm import SVR
+
+        X = self._features(frames)
+        self.xs_, self.ys_ = _Standardiser(X), _Standardiser(y)
+        Z, Y = self.xs_(X), self.ys_(y)
+        g = self.params["gamma"]
+        gamma = 1.0 / (Z.shape[1] * Z.var()) if g == "scale" else float(g)
+        self.sv_, self.dual_, self.b_ = [], [], []
+        for k in range(2):
+            m = SVR(kernel="rbf", C=self.params["C"], epsilon=self.params["epsilon"],
+                    gamma=gamma).fit(Z, Y[:, k])
+            self.sv_.append(m.support_vectors_)
+            self.dual_.append(m.dual_coef_.ravel())
+            self.b_.append(float(m.intercept_[0]))
+        self.gamma_ = gamma
+        self.n_params_ = int(sum(s.size + d.size + 1 for s, d in zip(self.sv_, self.dual_)))
+
+    def _predict_frames(self, frames):
+        Z = self.xs_(self._features(frames))
+        out = np.stack([_rbf(Z, s, self.gamma_) @ d + b
+                        for s, d, b in zip(self.sv_, self.dual_, self.b_)], axis=1)
+        return self.ys_.inverse(out)
+
+    def _save(self, path):
+        np.savez(path / "poly_svr.npz", sv0=self.sv_[0], sv1=self.sv_[1], d0=self.dual_[0],
+                 d1=self.dual_[1], b=np.array(self.b_), gamma=np.array(self.gamma_),
+                 **self.xs_.arrays("x"), **self.ys_.arrays("y"))
+
+    def _load(self, path):
+        with np.load(path / "poly_svr.npz", allow_pickle=False) as z:
+            self.sv_, self.dual_ = [z["sv0"], z["sv1"]], [z["d0"], z["d1"]]
+            self.b_, self.gamma_ = list(z["b"]), float(z["gamma"])
+            self.xs_, self.ys_ = _Standardiser.from_arrays(z, "x"), _Standardiser.from_arrays(z, "y")
+
+
+class BezierAnnEstimator(ZooEstimator):
+    """Quintic Bézier control points (least squares, chord-length parameter) of the calibrated
+    centreline → a small MLP (scikit-learn, 64-64 ReLU, early stopping), run as a numpy net."""
+
+    method = "bezier_ann"
+    needs_geometry = True
+    _param_defaults = {"degree": 5, "hidden": [64, 64], "seed": 0, "max_iter": 2000}
+
+    def _fit(self, frames, y, val):
+        import warnings
+
+        from sklearn.exceptions import ConvergenceWarning
+        from sklearn.neural_network import MLPRegressor
+
+        from cflab.models.numpy_net import NumpyNet
+
+        X = np.asarray([_bezier_features(*shaft_points(c, self.geometry), self.geometry.length_m,
+                                         self.params["degree"]) for c in frames.centre])
+        self.xs_, self.ys_ = _Standardiser(X), _Standardiser(y)
+        mlp = MLPRegressor(hidden_layer_sizes=tuple(self.params["hidden"]), alpha=1e-4, learning_rate_init=1e-3,
+                           max_iter=self.params["max_iter"], early_stopping=len(y) >= 50,
+                           n_iter_no_change=30, random_state=self.params["seed"])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            mlp.fit(self.xs_(X), self.ys_(y))
+        self.net_ = NumpyNet(mlp.coefs_, mlp.intercepts_, [True] * (len(mlp.coefs_) - 1) + [False])
+        self.n_params_ = int(sum(w.size + b.size for w, b in zip(mlp.coefs_, mlp.intercepts_)))
+
+    def _predict_frames(self, frames):
+        X = np.asarray([_bezier_features(*shaft_points(c, self.geometry), self.geometry.length_m,
+                                         self.params["degree"]) for c in frames.centre])
+        return self.ys_.inverse(self.net_(self.xs_(X)))
+
+    def _save(self, path):
+        self.net_.save(path / "weights.npz")
+        np.savez(path / "scaler.npz", **self.xs_.arrays("x"), **self.ys_.arrays("y"))
+
+    def _load(self, path):
+        from cflab.models.numpy_net import NumpyNet
+
+        self.net_ = NumpyNet.load(path / "weights.npz")
+        with np.load(path / "scaler.npz", allow_pickle=False) as z:
+            self.xs_, self.ys_ = _Standardiser.from_arrays(z, "x"), _Standardiser.from_arrays(z, "y")
+
+
+# ---------------------------------------------------------------------------- physics
+class ElasticaEstimator(ZooEstimator):
+    """Inverse elastica (:mod:`cflab.models.zoo.physics`): zero training.
+
+    ``fit`` with labelled frames refines the stiffness (a factor on EI) and the clamp pose
+    (offset dx, dy and angle in the plane) by least squares of the shape residuals of the
+    elastica under the labelled forces (at most ``refine_frames`` frames); with none it only
+    records the geometry. Parameters: ``sigma_px`` (point noise, px), ``use_contact`` (the
+    friction-cone prior when the geometry names a contact face), ``refine``.
+    """
+
+    method = "elastica"
+    needs_geometry = True
+    _param_defaults = {"sigma_px": 0.15, "use_contact": True, "refine": True,
+                       "refine_frames": 100, "seed": 0}
+
+    def __init__(self, geometry=None, **params):
+        super().__init__(geometry, **params)
+        self.ei_factor_ = 1.0
+        self.pose_ = np.zeros(3)  # dx (m), dy (m), angle (rad) of the clamp in the plane
+
+    def _solver(self):
+        g = self.geometry
+        contact = self.params["use_contact"] and g.has_contact
+        return InverseElastica(g.length_m, g.ei_Nm2 * self.ei_factor_, g.stiffening_m,
+                               g.tip_cap_m, self.params["sigma_px"] * g.metres_per_px(),
+                               face_angle_deg=g.face_angle_deg if contact else None,
+                               mu=g.mu if contact else None)
+
+    def _observe(self, centre):
+        P, T = shaft_points(centre, self.geometry)
+        return _apply_pose(P, T, self.pose_)
+
+    def _fit(self, frames, y, val):
+        self.n_params_ = 0
+        if len(y) == 0 or not self.params["refine"]:
+            return
+        from scipy.optimize import least_squares
+
+        rng = np.random.default_rng(self.params["seed"])
+        idx = np.arange(len(y))
+        if len(idx) > self.params["refine_frames"]:
+            idx = np.sort(rng.choice(idx, self.params["refine_frames"], replace=False))
+        raw = [shaft_points(frames.centre[i], self.geometry) for i in idx]
+        g = self.geometry
+        scale = g.metres_per_px()
+
+        def resid(q):
+            inv = InverseElastica(g.length_m, g.ei_Nm2 * math.exp(q[0]), g.stiffening_m,
+                                  g.tip_cap_m)
+            pose = np.array([q[1] * 1e-3, q[2] * 1e-3, q[3] * 1e-2])
+            rs = []
+            for (P, T), i in zip(raw, idx):
+                Pp, Tp = _apply_pose(P, T, pose)
+                rs.append(inv.residuals(Pp, Tp, y[i]))
+            return np.concatenate(rs) / scale
+
+        sol = least_squares(resid, np.zeros(4), method="lm", x_scale=1.0, max_nfev=200)
+        self.ei_factor_ = float(math.exp(sol.x[0]))
+        self.pose_ = np.array([sol.x[1] * 1e-3, sol.x[2] * 1e-3, sol.x[3] * 1e-2])
+        self.n_params_ = 4
+        self.meta.update(ei_factor=self.ei_factor_, clamp_pose=self.pose_.tolist(),
+                         refine_rms_px=float(np.sqrt(np.mean(sol.fun ** 2))))
+
+    def fit_frames(self, frames):
+        """Per-frame :class:`~cflab.models.zoo.physics.FrameFit` results."""
+        inv = self._solver()
+        return [inv.fit(*self._observe(c)) for c in frames.centre]
+
+    def _predict_frames(self, frames):
+        return np.array([f.force_N for f in self.fit_frames(frames)])
+
+    def predict_with_uncertainty(self, data):
+        """(forces (n, 2), std (n, 2), shape-only std (n, 2)) in N."""
+        frames, _, _ = as_frames(data)
+        fits = self.fit_frames(frames)
+        return (np.array([f.force_N for f in fits]), np.array([f.std_N for f in fits]),
+                np.array([f.std_shape_N for f in fits]))
+
+    def _save(self, path):
+        atomic_write_text(path / "elastica.json", json.dumps(
+            {"ei_factor": self.ei_factor_, "clamp_pose": self.pose_.tolist()}, indent=2) + "\n")
+
+    def _load(self, path):
+        d = json.loads((path / "elastica.json").read_text())
+        self.ei_factor_ = float(d["ei_factor"])
+        self.pose_ = np.asarray(d["clamp_pose"], float)
+
+
+def _apply_pose(P, T, pose):
+    """Observations in the refined clamp frame: rotate by −angle about the shifted clamp."""
+    dx, dy, ang = pose
+    if dx == 0 and dy == 0 and ang == 0:
+        return P, T
+    c, s = math.cos(ang), math.sin(ang)
+    R = np.array([[c, s], [-s, c]])
+    off = np.array([dx, dy])
+    return (P - off) @ R.T, R @ (T - off)
+
+
+class ElasticaResidualEstimator(ZooEstimator):
+    """Physics estimate plus a learned correction: kernel ridge regression (RBF, numpy) from
+    [physics estimate, polynomial shape features] to the residual ``y − physics``; the elastica
+    part is refined first (EI, clamp pose). ``alpha``/``gamma`` by 5-fold cross-validation."""
+
+    method = "elastica_residual"
+    needs_geometry = True
+    _param_defaults = {"sigma_px": 0.15, "use_contact": True, "seed": 0,
+                       "alphas": [1e-3, 1e-2, 1e-1, 1.0], "gammas": [0.02, 0.05, 0.1, 0.3]}
+
+    def _physics(self):
+        est = ElasticaEstimator(self.geometry, sigma_px=self.params["sigma_px"],
+                                use_contact=self.params["use_contact"], seed=self.params["seed"])
+        est.ei_factor_ = getattr(self, "ei_factor_", 1.0)
+        est.pose_ = getattr(self, "pose_", np.zeros(3))
+        return est
+
+    def _inputs(self, frames, phys):
+        F = phys._predict_frames(frames)
+        S = shape_features(frames, self.geometry, "poly")
+        return F, np.hstack([F, S])
+
+    def _fit(self, frames, y, val):
+        phys = self._physics()
+        if len(y):
+            phys._fit(frames, y, None)
+        self.ei_factor_, self.pose_ = phys.ei_factor_, phys.pose_
+        self.n_params_ = phys.n_params_
+        self.X_ = np.zeros((0, 1))
+        if len(y) < 5:
+            return
+        F, X = self._inputs(frames, phys)
+        self.xs_ = _Standardiser(X)
+        Z, R = self.xs_(X), y - F
+        best = None
+        folds = np.array_split(np.random.default_rng(self.params["seed"]).permutation(len(y)), 5)
+        for g in self.params["gammas"]:
+            K = _rbf(Z, Z, g / Z.shape[1] * 10)
+            for a in self.params["alphas"]:
+                err = 0.0
+                for f in folds:
+                    m = np.ones(len(y), bool)
+                    m[f] = False
+                    c = np.linalg.solve(K[np.ix_(m, m)] + a * np.eye(m.sum()), R[m])
+                    err += np.abs(K[np.ix_(~m, m)] @ c - R[~m]).sum()
+                if best is None or err < best[0]:
+                    best = (err, g, a)
+        _, g, a = best
+        self.gamma_, self.alpha_ = g / Z.shape[1] * 10, a
+        self.X_ = Z
+        self.coef_ = np.linalg.solve(_rbf(Z, Z, self.gamma_) + a * np.eye(len(y)), R)
+        self.n_params_ += int(self.coef_.size)
+        self.meta.update(krr_alpha=a, krr_gamma=self.gamma_)
+
+    def _predict_frames(self, frames):
+        phys = self._physics()
+        if len(self.X_) == 0:
+            return phys._predict_frames(frames)
+        F, X = self._inputs(frames, phys)
+        return F + _rbf(self.xs_(X), self.X_, self.gamma_) @ self.coef_
+
+    def _save(self, path):
+        arrays = {"ei_factor": np.array(self.ei_factor_), "pose": self.pose_, "X": self.X_}
+        if len(self.X_):
+            arrays.update(coef=self.coef_, gamma=np.array(self.gamma_), **self.xs_.arrays("x"))
+        np.savez(path / "residual.npz", **arrays)
+
+    def _load(self, path):
+        with np.load(path / "residual.npz", allow_pickle=False) as z:
+            self.ei_factor_, self.pose_, self.X_ = float(z["ei_factor"]), z["pose"], z["X"]
+            if len(self.X_):
+                self.coef_, self.gamma_ = z["coef"], float(z["gamma"])
+                self.xs_ = _Standardiser.from_arrays(z, "x")
+
+
+# ---------------------------------------------------------------------------- CNN
+class CnnEstimator(ZooEstimator):
+    """A small Keras CNN on the region of interest around the shaft (the training frames'
+    centreline bounding box plus a margin, cropped from the 4×-down-sampled frame and resized to
+    ``input_hw``). Inference calls ``model(x)`` (not ``predict``)."""
+
+    method = "cnn"
+    _param_defaults = {"input_hw": [48, 64], "epochs": 80, "batch_size": 32, "seed": 0,
+                       "patience": 12, "margin_px": 16}
+
+    def _roi(self, frames):
+        allp = np.vstack([c for c in frames.centre])
+        m = self.params["margin_px"]
+        w, h = frames.image_size
+        x0, y0 = max(0.0, allp[:, 0].min() - m), max(0.0, allp[:, 1].min() - m)
+        x1, y1 = min(w - 1.0, allp[:, 0].max() + m), min(h - 1.0, allp[:, 1].max() + m)
+        return [int(x0 // DOWNSAMPLE), int(y0 // DOWNSAMPLE), int(math.ceil(x1 / DOWNSAMPLE)),
+                int(math.ceil(y1 / DOWNSAMPLE))]
+
+    def _inputs(self, frames):
+        import cv2
+
+        x0, y0, x1, y1 = self.roi_
+        hh, ww = self.params["input_hw"]
+        crops = [cv2.resize(s[y0:y1, x0:x1], (ww, hh), interpolation=cv2.INTER_AREA)
+                 for s in frames.small]
+        return (np.asarray(crops, np.float32)[..., None] / 255.0 - 0.5)
+
+    def _build(self):
+        from cflab.models._keras import keras
+
+        k = keras()
+        k.utils.set_random_seed(int(self.params["seed"]))
+        hh, ww = self.params["input_hw"]
+        L = k.layers
+        return k.Sequential([
+            k.Input((hh, ww, 1)),
+            L.Conv2D(16, 3, padding="same", activation="relu"), L.MaxPooling2D(2),
+            L.Conv2D(32, 3, padding="same", activation="relu"), L.MaxPooling2D(2),
+            L.Conv2D(64, 3, padding="same", activation="relu"), L.MaxPooling2D(2),
+            L.Flatten(), L.Dense(64, activation="relu"), L.Dense(2)])
+
+    def _fit(self, frames, y, val):
+        from cflab.models._keras import keras
+
+        k = keras()
+        self.roi_ = self._roi(frames)
+        X = self._inputs(frames)
+        self.ys_ = _Standardiser(y)
+        Y = self.ys_(y).astype(np.float32)
+        if val is None:
+            tr, va = _val_split(len(y), self.params["seed"])
+            Xv, Yv, X, Y = X[va], Y[va], X[tr], Y[tr]
+        else:
+            Xv, Yv = self._inputs(val[0]), self.ys_(val[1]).astype(np.float32)
+        model = self._build()
+        model.compile(optimizer=k.optimizers.Adam(1e-3), loss="mse")
+        cb = [k.callbacks.EarlyStopping(patience=self.params["patience"],
+                                        restore_best_weights=True)]
+        model.fit(X, Y, validation_data=(Xv, Yv) if len(Xv) else None,
+                  epochs=self.params["epochs"], batch_size=self.params["batch_size"],
+                  verbose=0, callbacks=cb if len(Xv) else [])
+        self.model_ = model
+        self.n_params_ = int(model.count_params())
+
+    def _predict_frames(self, frames):
+        X = self._inputs(frames)
+        out = [np.asarray(self.model_(X[i:i + 256], training=False))
+               for i in range(0, len(X), 256)]
+        return self.ys_.inverse(np.vstack(out).astype(float))
+
+    def predict_one(self, image):
+        import cv2
+
+        grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        h, w = grey.shape
+        small = cv2.resize(grey, (w // DOWNSAMPLE, h // DOWNSAMPLE), interpolation=cv2.INTER_AREA)
+        x0, y0, x1, y1 = self.roi_
+        hh, ww = self.params["input_hw"]
+        x = cv2.resize(small[y0:y1, x0:x1], (ww, hh), interpolation=cv2.INTER_AREA)
+        x = (x.astype(np.float32) / 255.0 - 0.5)[None, ..., None]
+        return self.ys_.inverse(np.asarray(self.model_(x, training=False), float))[0]
+
+    def _save(self, path):
+        self.model_.save(path / "model.keras")
+        np.savez(path / "cnn.npz", roi=np.array(self.roi_), **self.ys_.arrays("y"))
+
+    def _load(self, path):
+        from cflab.models._keras import keras
+
+        self.model_ = keras().models.load_model(path / "model.keras")
+        with np.load(path / "cnn.npz", allow_pickle=False) as z:
+            self.roi_ = [int(v) for v in z["roi"]]
+            self.ys_ = _Standardiser.from_arrays(z, "y")
+
+
+# ---------------------------------------------------------------------------- registry
+METHODS = {c.method: c for c in (AnnEstimator, SvrEstimator, PolySvrEstimator,
+                                  BezierAnnEstimator, ElasticaEstimator,
+                                  ElasticaResidualEstimator, CnnEstimator)}
+
+
+def make_estimator(method: str, geometry=None, **params) -> ZooEstimator:
+    """A fresh estimator by name (one of :data:`METHODS`)."""
+    try:
+        cls = METHODS[method]
+    except KeyError:
+        raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}") from None
+    return cls(geometry=geometry, **params)
+
+
+def is_zoo_folder(path) -> bool:
+    return (Path(path) / ZOO_FILE).is_file()
+
+
+def load_estimator(path) -> ZooEstimator:
+    """Load a folder written by :meth:`ZooEstimator.save` (TensorFlow only for ``cnn``)."""
+    path = Path(path)
+    if not is_zoo_folder(path):
+        raise FileNotFoundError(f"{path / ZOO_FILE}: missing (not an estimator-zoo folder)")
+    info = json.loads((path / ZOO_FILE).read_text())
+    method = info.get("method")
+    if method not in METHODS:
+        raise ValueError(f"{path}: unknown method {method!r}")
+    return METHODS[method]._from_folder(path, info)
+
+
+def evaluate_zoo(est: ZooEstimator, dataset, *, n_jobs: int = 2, frames=None) -> dict:
+    """Metrics of ``est`` on every sample of a data-set folder (as
+    :func:`cflab.models.workflow.evaluate_estimator`: frames without a catheter are skipped and
+    counted; ``metrics_true`` when the folder has true forces)."""
+    from cflab.dataset import load_dataset
+    from cflab.models.metrics import force_metrics
+
+    ds = load_dataset(dataset)
+    frames = frames or Frames.from_dataset(ds, n_jobs=n_jobs)
+    pred = est.predict(frames)
+    ok = np.all(np.isfinite(pred), axis=1)
+    if not ok.any():
+        raise ValueError(f"{dataset}: no frame of the data set gave an estimate")
+    out = force_metrics(ds.forces_N[ok], pred[ok])
+    out["n_skipped"] = int((~ok).sum())
+    if ds.true_forces_N is not None:
+        out["metrics_true"] = force_metrics(ds.true_forces_N[ok], pred[ok])
+    out["predictions_N"] = pred
+    out["labels_N"] = ds.forces_N
+    return out

@@ -1,0 +1,153 @@
+"""What the zoo's estimators see of a frame, computed once per frame and shared by all of them.
+
+:class:`Frames` holds, per frame: the sub-pixel centreline (:func:`cflab.vision.centreline_points`,
+px, the last point the visible tip), Algorithm 1's points at skip 10 and 5 (the thesis's
+features) and a 4× area-down-sampled copy of the frame (the CNN's input). Extraction runs through
+joblib (``n_jobs`` processes; any joblib backend — see README "Sweeps that scale out").
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from cflab._validation import as_grey
+from cflab.exceptions import CatheterNotFoundError
+
+__all__ = ["Frames", "observe_frame", "as_frames", "DOWNSAMPLE", "shaft_points"]
+
+log = logging.getLogger(__name__)
+
+#: Down-sampling of the stored small frame (CNN input is cropped from it).
+DOWNSAMPLE = 4
+A1_SKIPS = (10, 5)
+
+
+def observe_frame(image) -> dict:
+    """All per-frame observations of one frame (None where the catheter is not found)."""
+    from cflab.vision.algorithm1 import algorithm1_points_fast
+    from cflab.vision.centreline import centreline_points
+
+    grey = as_grey(image, colour_channels=(3,))
+    h, w = grey.shape
+    out = {"small": cv2.resize(grey, (w // DOWNSAMPLE, h // DOWNSAMPLE),
+                               interpolation=cv2.INTER_AREA)}
+    try:
+        out["centre"] = centreline_points(grey)
+    except CatheterNotFoundError:
+        out["centre"] = None
+    for skip in A1_SKIPS:
+        try:
+            out[f"a1_{skip}"] = algorithm1_points_fast(grey, skip, 100)
+        except CatheterNotFoundError:
+            out[f"a1_{skip}"] = None
+    return out
+
+
+def _observe_paths(paths):
+    return [observe_frame(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)) for p in paths]
+
+
+def _observe_images(images):
+    return [observe_frame(im) for im in images]
+
+
+class Frames:
+    """Observations of a sequence of frames (see the module docstring).
+
+    Attributes
+    ----------
+    centre : list of (k, 2) arrays or None
+    a1 : dict skip → list of (k, 2) arrays or None
+    small : (n, H/4, W/4) uint8
+    image_size : (W, H)
+    """
+
+    def __init__(self, obs: list[dict], image_size):
+        self.centre = [o["centre"] for o in obs]
+        self.a1 = {s: [o[f"a1_{s}"] for o in obs] for s in A1_SKIPS}
+        self.small = np.stack([o["small"] for o in obs]) if obs else np.zeros((0, 1, 1), np.uint8)
+        self.image_size = tuple(image_size)
+
+    def __len__(self) -> int:
+        return len(self.centre)
+
+    def subset(self, idx) -> Frames:
+        idx = np.asarray(idx, dtype=int)
+        f = Frames.__new__(Frames)
+        f.centre = [self.centre[i] for i in idx]
+        f.a1 = {s: [v[i] for i in idx] for s, v in self.a1.items()}
+        f.small = self.small[idx]
+        f.image_size = self.image_size
+        return f
+
+    def found(self) -> np.ndarray:
+        """Frames where both the centreline and Algorithm 1 found the catheter."""
+        return np.array([c is not None and all(self.a1[s][i] is not None for s in A1_SKIPS)
+                         for i, c in enumerate(self.centre)], dtype=bool)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_images(cls, images, *, n_jobs: int = 1) -> Frames:
+        images = list(images)
+        if not images:
+            raise ValueError("no frames")
+        h, w = images[0].shape[:2]
+        if n_jobs == 1 or len(images) < 16:
+            obs = _observe_images(images)
+        else:
+            obs = _parallel(_observe_images, images, n_jobs)
+        return cls(obs, (w, h))
+
+    @classmethod
+    def from_dataset(cls, dataset, *, n_jobs: int = 2) -> Frames:
+        from cflab.dataset import load_dataset
+
+        ds = dataset if hasattr(dataset, "image_path") else load_dataset(dataset)
+        paths = [ds.image_path(i) for i in range(len(ds))]
+        im0 = cv2.imread(str(paths[0]), cv2.IMREAD_GRAYSCALE)
+        if im0 is None:
+            raise ValueError(f"{paths[0]}: unreadable image")
+        h, w = im0.shape
+        obs = (_observe_paths(paths) if n_jobs == 1 or len(paths) < 16
+               else _parallel(_observe_paths, paths, n_jobs))
+        return cls(obs, (w, h))
+
+
+def _parallel(fn, items, n_jobs):
+    from joblib import Parallel, delayed
+
+    n_chunks = max(1, min(len(items), 4 * (n_jobs if n_jobs > 0 else 2)))
+    chunks = [items[i::n_chunks] for i in range(n_chunks)]
+    res = Parallel(n_jobs=n_jobs)(delayed(fn)(c) for c in chunks)
+    out = [None] * len(items)
+    for k, r in enumerate(res):
+        out[k::n_chunks] = r
+    return out
+
+
+def as_frames(data, *, n_jobs: int = 2):
+    """``(Frames, y_N or None, y_true_N or None)`` from Frames, a data set (folder or
+    :class:`cflab.dataset.Dataset`) or a sequence of images."""
+    if isinstance(data, Frames):
+        return data, None, None
+    if isinstance(data, (str, Path)) or hasattr(data, "image_path"):
+        from cflab.dataset import load_dataset
+
+        ds = data if hasattr(data, "image_path") else load_dataset(data)
+        return Frames.from_dataset(ds, n_jobs=n_jobs), ds.forces_N, ds.true_forces_N
+    if isinstance(data, np.ndarray) and data.ndim == 2:
+        data = [data]
+    return Frames.from_images(list(data), n_jobs=n_jobs), None, None
+
+
+def shaft_points(centre_px, geometry, x_min_m: float = 0.002):
+    """Bending-plane points of the shaft ``P`` (K, 2) and the visible tip ``T`` (2,), metres."""
+    pl = geometry.to_plane(centre_px)
+    tip = pl[-1]
+    body = pl[:-1]
+    body = body[body[:, 0] >= x_min_m]
+    return body, tip
