@@ -21,6 +21,10 @@ from cflab import __version__
 
 log = logging.getLogger("cflab")
 
+#: ``train --method`` names (``cflab.models.zoo.METHODS``, listed here so that ``--help`` does
+#: not import the models; a test keeps the two equal).
+ZOO_METHODS = ("ann", "svr", "poly_svr", "bezier_ann", "elastica", "elastica_residual", "cnn")
+
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from cflab.reporting.notebooks import list_notebooks, run_notebook
@@ -57,7 +61,59 @@ def _cmd_acquire(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_method(args: argparse.Namespace) -> int:
+    """``train --method NAME``: an estimator-zoo method on the seeded split's training part."""
+    import numpy as np
+
+    from cflab.dataset import load_dataset
+    from cflab.models.metrics import force_metrics
+    from cflab.models.zoo import Frames, load_geometry, make_estimator
+
+    ds = load_dataset(args.dataset)
+    n = len(ds)
+    perm = np.random.default_rng(args.seed).permutation(n)
+    from cflab.models.splits import make_split
+
+    sp = make_split(n, args.seed)
+    n_tr, n_va = len(sp.train), len(sp.val)
+    order, val, test = perm[:n_tr], perm[n_tr:n_tr + n_va], perm[n_tr + n_va:]
+    n_train = n_tr if args.n_train is None else int(args.n_train)
+    if not 0 <= n_train <= n_tr:
+        raise ValueError(f"--n-train must be in [0, {n_tr}] (the training split), got {n_train}")
+    if n_train == 0 and args.method != "elastica":
+        raise ValueError(f"--n-train 0 is for the zero-training method 'elastica', not "
+                         f"{args.method!r}")
+    geometry = args.geometry or None
+    if geometry is None:
+        try:
+            geometry = load_geometry(args.dataset)
+        except ValueError:
+            geometry = None
+    est = make_estimator(args.method, geometry=geometry,
+                         **({"epochs": args.epochs} if args.epochs and args.method in
+                            ("ann", "svr", "cnn") else {}))
+    frames = Frames.from_dataset(ds, n_jobs=2)
+    y = ds.forces_N
+    tr = order[:n_train]
+    est.fit(frames.subset(tr), y[tr], val=(frames.subset(val), y[val]))
+    est.meta.update(dataset_fingerprint=ds.fingerprint(), seed=args.seed,
+                    train_rows=tr.tolist())
+    pred = est.predict(frames.subset(test))
+    ok = np.all(np.isfinite(pred), axis=1)
+    est.save(args.out)
+    sys.stdout.write(f"{args.method}: {n_train} training frames, split {n_tr}/{n_va}/"
+                     f"{len(test)} (seed {args.seed}), {est.n_params} parameters\n")
+    sys.stdout.write(_metrics_text("test", force_metrics(y[test][ok], pred[ok])))
+    if ds.true_forces_N is not None:
+        sys.stdout.write(_metrics_text("test vs true force",
+                                       force_metrics(ds.true_forces_N[test][ok], pred[ok])))
+    sys.stdout.write(f"saved {args.out}\n")
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
+    if args.method is not None:
+        return _cmd_train_method(args)
     from cflab.models.configs import get_config
     from cflab.models.workflow import train_estimator
 
@@ -92,11 +148,16 @@ def _metrics_text(label: str, m: dict) -> str:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from cflab.models.estimator import ForceEstimator
-    from cflab.models.workflow import evaluate_estimator
+    from cflab.models.zoo import evaluate_zoo, is_zoo_folder, load_estimator
 
-    est = ForceEstimator.load(args.model)
-    res = evaluate_estimator(est, args.dataset, progress=not args.no_progress)
+    if is_zoo_folder(args.model):
+        res = evaluate_zoo(load_estimator(args.model), args.dataset)
+    else:
+        from cflab.models.estimator import ForceEstimator
+        from cflab.models.workflow import evaluate_estimator
+
+        est = ForceEstimator.load(args.model)
+        res = evaluate_estimator(est, args.dataset, progress=not args.no_progress)
     sys.stdout.write(_metrics_text(f"{args.dataset}", res))
     if res["n_skipped"]:
         sys.stdout.write(f"{res['n_skipped']} frame(s) without a catheter were skipped\n")
@@ -146,7 +207,9 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--no-progress", action="store_true", help="no progress bar")
     a.set_defaults(func=_cmd_acquire)
 
-    t = sub.add_parser("train", help="train a force model and save a ForceEstimator folder")
+    t = sub.add_parser("train", help="train a force model and save a ForceEstimator folder",
+                       description="Without --method: the thesis models (--config). With "
+                                   f"--method: one of the estimator zoo's {', '.join(ZOO_METHODS)}.")
     t.add_argument("--dataset", required=True, help="data-set folder (cflab layout)")
     t.add_argument("--out", required=True, help="estimator folder to write")
     t.add_argument("--config", type=int, default=0,
@@ -155,6 +218,14 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--epochs", type=int, default=None, help="override the configuration's epochs")
     t.add_argument("--calibration", default=None, help="calibration.json to undistort with")
     t.add_argument("--cache", default=None, help="feature cache folder (default: none)")
+    t.add_argument("--method", default=None, choices=ZOO_METHODS,
+                   help="estimator-zoo method: " + ", ".join(ZOO_METHODS))
+    t.add_argument("--n-train", type=int, default=None,
+                   help="--method: first N of the training split after the seeded shuffle "
+                        "(0 for elastica)")
+    t.add_argument("--geometry", default=None,
+                   help="--method: geometry.json (default: the data set's geometry.json or the "
+                        "rig in its meta.json)")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=_cmd_train)
 

@@ -309,7 +309,7 @@ class PolySvrEstimator(ZooEstimator):
 
     method = "poly_svr"
     needs_geometry = True
-    _param_defaults = {"degree": 5, "C": 10.0, "epsilon": 0.01, "gamma": "scale"}
+    _param_defaults = {"degree": 5, "C": 10.0, "epsilon": 0.01, "gamma": "scale", "seed": 0}
 
     def _features(self, frames):
         return np.asarray([_poly_features(*shaft_points(c, self.geometry),
@@ -410,7 +410,7 @@ class ElasticaEstimator(ZooEstimator):
 
     method = "elastica"
     needs_geometry = True
-    _param_defaults = {"sigma_px": 0.15, "use_contact": True, "refine": True,
+    _param_defaults = {"sigma_px": 0.15, "use_contact": False, "refine": True,
                        "refine_frames": 100, "seed": 0}
 
     def __init__(self, geometry=None, **params):
@@ -504,7 +504,7 @@ class ElasticaResidualEstimator(ZooEstimator):
 
     method = "elastica_residual"
     needs_geometry = True
-    _param_defaults = {"sigma_px": 0.15, "use_contact": True, "seed": 0,
+    _param_defaults = {"sigma_px": 0.15, "use_contact": False, "seed": 0,
                        "alphas": [1e-3, 1e-2, 1e-1, 1.0], "gammas": [0.02, 0.05, 0.1, 0.3]}
 
     def _physics(self):
