@@ -209,7 +209,8 @@ def main(argv: list[str] | None = None) -> int:
 
     t = sub.add_parser("train", help="train a force model and save a ForceEstimator folder",
                        description="Without --method: the thesis models (--config). With "
-                                   f"--method: one of the estimator zoo's {', '.join(ZOO_METHODS)}.")
+                                   "--method: one of the estimator zoo's "
+                                   f"{', '.join(ZOO_METHODS)}.")
     t.add_argument("--dataset", required=True, help="data-set folder (cflab layout)")
     t.add_argument("--out", required=True, help="estimator folder to write")
     t.add_argument("--config", type=int, default=0,

@@ -349,7 +349,8 @@ class PolySvrEstimator(ZooEstimator):
         with np.load(path / "poly_svr.npz", allow_pickle=False) as z:
             self.sv_, self.dual_ = [z["sv0"], z["sv1"]], [z["d0"], z["d1"]]
             self.b_, self.gamma_ = list(z["b"]), float(z["gamma"])
-            self.xs_, self.ys_ = _Standardiser.from_arrays(z, "x"), _Standardiser.from_arrays(z, "y")
+            self.xs_ = _Standardiser.from_arrays(z, "x")
+            self.ys_ = _Standardiser.from_arrays(z, "y")
 
 
 class BezierAnnEstimator(ZooEstimator):
@@ -371,8 +372,9 @@ class BezierAnnEstimator(ZooEstimator):
         X = np.asarray([_bezier_features(*shaft_points(c, self.geometry), self.geometry.length_m,
                                          self.params["degree"]) for c in frames.centre])
         self.xs_, self.ys_ = _Standardiser(X), _Standardiser(y)
-        mlp = MLPRegressor(hidden_layer_sizes=tuple(self.params["hidden"]), alpha=1e-4, learning_rate_init=1e-3,
-                           max_iter=self.params["max_iter"], early_stopping=len(y) >= 50,
+        mlp = MLPRegressor(hidden_layer_sizes=tuple(self.params["hidden"]), alpha=1e-4,
+                           learning_rate_init=1e-3, max_iter=self.params["max_iter"],
+                           early_stopping=len(y) >= 50,
                            n_iter_no_change=30, random_state=self.params["seed"])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
@@ -394,7 +396,8 @@ class BezierAnnEstimator(ZooEstimator):
 
         self.net_ = NumpyNet.load(path / "weights.npz")
         with np.load(path / "scaler.npz", allow_pickle=False) as z:
-            self.xs_, self.ys_ = _Standardiser.from_arrays(z, "x"), _Standardiser.from_arrays(z, "y")
+            self.xs_ = _Standardiser.from_arrays(z, "x")
+            self.ys_ = _Standardiser.from_arrays(z, "y")
 
 
 # ---------------------------------------------------------------------------- physics

@@ -1,0 +1,71 @@
+"""Estimator zoo (issue 16): the fast forward solver (cold ≤ 0.3 ms), one `elastica` estimate
+(≤ 2 ms per frame: the inverse fit alone, and image → force), every method's image → force."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from benchmarks.common import Result, measure
+
+
+def run() -> list[Result]:
+    from cflab.mechanics_model import solve_rod
+    from cflab.models.zoo.physics import InverseElastica
+    from cflab.sim.catheter import cantilever_shape
+
+    out: list[Result] = []
+    L, EI, A = 0.065, 4.3e-4, 0.0312
+    rng = np.random.default_rng(0)
+    ang = np.deg2rad(145 + rng.uniform(-6, 6, 200))
+    mag = rng.uniform(0.02, 0.4, 200)
+    forces = np.stack([mag * np.cos(ang), mag * np.sin(ang)], axis=1)
+    solve_rod(L, EI, forces[0], stiffening_m=A)
+    it = iter(np.tile(forces, (200, 1)))
+    out.append(measure("zoo: cold solve_rod (64 RK4 steps + force sensitivities)",
+                       lambda: solve_rod(L, EI, next(it), stiffening_m=A), n=300, warmup=5,
+                       remark="target <= 0.3 ms"))
+    out.append(measure("twin: cold cantilever_shape (same loads, for comparison)",
+                       lambda: cantilever_shape(L, EI, forces[1], 65, stiffening_m=A), n=30))
+    inv = InverseElastica(L, EI, A, 1.165e-3)
+    shapes = []
+    for f in forces[:20]:
+        c = cantilever_shape(L, EI, f, 81, stiffening_m=A)
+        t = c[-1] - c[-2]
+        shapes.append((c[3:-1] + rng.normal(0, 5e-6, c[3:-1].shape),
+                       c[-1] + 1.165e-3 * t / np.hypot(*t)))
+    inv.fit(*shapes[0])
+    k = iter(shapes * 1000)
+    out.append(measure("zoo: one elastica estimate, inverse fit (cold, ~78 points)",
+                       lambda: inv.fit(*next(k)), n=200, warmup=5, remark="target <= 2 ms"))
+
+    # image -> force for every method, on small twin fits (latency only)
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from cflab.acquisition import AcquisitionPlan, acquire
+    from cflab.models.zoo import METHODS, Frames, make_estimator
+    from cflab.rigs import open_rig
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_zoo_"))
+    try:
+        with open_rig(seed=0) as rig:
+            ds = acquire(rig, tmp / "set", AcquisitionPlan(n_samples=60,
+                                                           microsteps_per_sample=100),
+                         progress=False)
+        from cflab.dataset import load_dataset
+
+        ds = load_dataset(tmp / "set")
+        fr = Frames.from_dataset(ds, n_jobs=1)
+        img = ds.read_image(40)
+        for m in METHODS:
+            kw = {"epochs": 3} if m in ("ann", "cnn") else {}
+            est = make_estimator(m, geometry=ds.path, **kw)
+            est.fit(fr.subset(np.arange(50)), ds.forces_N[:50])
+            est.predict_one(img)
+            out.append(measure(f"zoo: {m} image -> force (predict_one)",
+                               lambda e=est: e.predict_one(img), n=30, warmup=2,
+                               remark="target <= 10 ms" if m == "cnn" else "target <= 2 ms"))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
