@@ -162,7 +162,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if res["n_skipped"]:
         sys.stdout.write(f"{res['n_skipped']} frame(s) without a catheter were skipped\n")
     if "metrics_true" in res:
-        sys.stdout.write(_metrics_text("vs twin truth", res["metrics_true"]))
+        sys.stdout.write(_metrics_text("vs true force (fx_true_N, fy_true_N)", res["metrics_true"]))
     if args.json:
         keep = {k: res[k] for k in ("mae_N", "mse_N2", "r2", "n_samples", "n_skipped")}
         if "metrics_true" in res:
