@@ -9,17 +9,23 @@ Hierarchy::
     CflabError
     ├── ConfigError (ValueError)              bad configuration field or file
     ├── DatasetError (ValueError)             malformed data-set folder
+    │   └── BrokenDatasetError                a listed sample is missing, undecodable or cut
     ├── CalibrationError (ValueError)         unusable calibration inputs
     ├── ATICalibrationError (ValueError)      unreadable F/T calibration file
     ├── CatheterNotFoundError (ValueError)    no catheter in a frame
+    │   └── ImplausibleFeaturesError          what was found cannot be the shaft
     ├── MarkerNotFoundError (ValueError)      no ArUco marker in a frame
     ├── OutOfDistributionError (RuntimeError) a frame unlike the estimator's training data
+    │   └── FrameSizeError (ValueError)       a frame of another size than the training frames
     ├── ModelFolderError (ValueError)         a saved estimator folder is incomplete or corrupt
+    │   └── ModelFileMissingError (FileNotFoundError)
+    ├── StorageError (OSError)                a file or folder cannot be written (disk full, ...)
     ├── RequestError (ValueError)             a request line the firmware rejects (emulators)
     ├── ReplyParseError (ValueError)          a corrupted or malformed firmware reply
     └── DeviceError (RuntimeError)            a device refused or failed an operation
         ├── TravelLimitError (ValueError)     a stage move would leave the travel limits
         ├── LinkLostError                     serial/DAQ/camera link lost or timed out
+        │   ├── LinkInconsistentError         a reply the host cannot believe (motor stopped)
         │   └── DaqTimeoutError
         ├── DeviceErrorCode                   the firmware answered with a coded error
         │   └── DeviceTravelLimitError (TravelLimitError)
@@ -30,17 +36,21 @@ Hierarchy::
         └── DaqDriverError                    the DAQ refused an operation
             ├── DaqNotInstalledError
             └── DaqTimeoutError (LinkLostError)
+
+Warnings: :class:`CflabWarning` (``UserWarning``) and its :class:`SmallTrainingSetWarning`.
 """
 
 from __future__ import annotations
 
 __all__ = [
-    "CflabError", "ConfigError", "DatasetError", "CalibrationError", "ATICalibrationError",
-    "CatheterNotFoundError", "MarkerNotFoundError", "OutOfDistributionError", "ModelFolderError",
-    "RequestError", "ReplyParseError",
-    "DeviceError", "TravelLimitError", "LinkLostError", "DeviceErrorCode",
+    "CflabError", "ConfigError", "DatasetError", "BrokenDatasetError", "CalibrationError",
+    "ATICalibrationError", "CatheterNotFoundError", "ImplausibleFeaturesError",
+    "MarkerNotFoundError", "OutOfDistributionError", "FrameSizeError", "ModelFolderError",
+    "ModelFileMissingError", "StorageError", "RequestError", "ReplyParseError",
+    "DeviceError", "TravelLimitError", "LinkLostError", "LinkInconsistentError", "DeviceErrorCode",
     "DeviceTravelLimitError", "ProtocolVersionError", "CameraError", "ServoError",
     "ServoLimitError", "DaqDriverError", "DaqNotInstalledError", "DaqTimeoutError",
+    "CflabWarning", "SmallTrainingSetWarning",
 ]
 
 
@@ -57,6 +67,25 @@ class DatasetError(CflabError, ValueError):
     """A data-set folder is malformed; the message names the file, rows or field."""
 
 
+class BrokenDatasetError(DatasetError):
+    """A data set whose listed samples are not all intact (an image missing, cut or not
+    decodable, a row incomplete): resuming would append to a set that does not load.
+
+    Attributes
+    ----------
+    path : Path
+        The folder.
+    n_good_prefix : int
+        Samples 0 … n_good_prefix − 1 are intact (what ``--truncate-to-valid`` keeps).
+    bad : list of int
+        Indices of the broken samples (``python -m cflab repair`` keeps all the others).
+    """
+
+    def __init__(self, msg: str, path=None, n_good_prefix: int = 0, bad=()) -> None:
+        super().__init__(msg)
+        self.path, self.n_good_prefix, self.bad = path, int(n_good_prefix), list(bad)
+
+
 class CalibrationError(CflabError, ValueError):
     """Calibration inputs are unusable (too few views, mixed sizes, unreadable files)."""
 
@@ -71,6 +100,12 @@ class CatheterNotFoundError(CflabError, ValueError):
     pixel)."""
 
 
+class ImplausibleFeaturesError(CatheterNotFoundError):
+    """The points found in a frame cannot be the catheter shaft: they run along the top or
+    bottom image border, are too few, jump further between search columns or span a longer
+    path than the shaft can (an all-black frame, sensor noise, another dark object)."""
+
+
 class MarkerNotFoundError(CflabError, ValueError):
     """No marker of the requested dictionary (and ids) was found in the image."""
 
@@ -79,8 +114,22 @@ class OutOfDistributionError(CflabError, RuntimeError):
     """A frame is unlike the estimator's training data (its estimate must not be used)."""
 
 
+class FrameSizeError(OutOfDistributionError, ValueError):
+    """A frame (or data set) whose image size differs from the estimator's training frames."""
+
+
 class ModelFolderError(CflabError, ValueError):
     """A saved estimator folder is missing a file or holds a corrupt one (the message names it)."""
+
+
+class ModelFileMissingError(ModelFolderError, FileNotFoundError):
+    """A saved estimator folder (or one of its required files) does not exist."""
+
+
+class StorageError(CflabError, OSError):
+    """A file or folder cannot be written or read: disk full, read-only file system, no
+    permission, a file where a folder is needed. ``errno`` and ``filename`` are set; the
+    message says what was being written and what is left behind."""
 
 
 class RequestError(CflabError, ValueError):
@@ -107,6 +156,12 @@ class TravelLimitError(DeviceError, ValueError):
 
 class LinkLostError(DeviceError):
     """The link to a device (serial, DAQ, camera) was lost or timed out."""
+
+
+class LinkInconsistentError(LinkLostError):
+    """A device answered with a value the host cannot believe (a position outside the travel,
+    a duty outside ±255, not what was commanded): the host's state is not updated from it, the
+    motor is stopped and further commands are refused until the link is opened again."""
 
 
 class DeviceErrorCode(DeviceError):
@@ -181,3 +236,12 @@ class DaqNotInstalledError(DaqDriverError):
 
 class DaqTimeoutError(DaqDriverError, LinkLostError):
     """The DAQ delivered no samples within the timeout."""
+
+
+# ------------------------------------------------------------------------------ warnings
+class CflabWarning(UserWarning):
+    """Base class of the warnings cflab issues (results that are computed but doubtful)."""
+
+
+class SmallTrainingSetWarning(CflabWarning):
+    """The training split is too small for the network: expect a meaningless fit."""

@@ -11,15 +11,19 @@ the loop with ``result.stop_reason`` and drives the catheter out (:func:`_retrac
 * ``ceiling``: the estimate — or its extrapolation over one period plus the frame latency
   plus the motor's reaction time at the current rate of rise (``lookahead``, on by default) —
   exceeds ``ceiling_N`` (0.45 N, the perforation bound);
-* ``catheter_lost``: the estimator raises :class:`cflab.vision.CatheterNotFoundError`;
+* ``catheter_lost``: the estimator raises :class:`cflab.vision.CatheterNotFoundError` (also
+  its :class:`~cflab.exceptions.ImplausibleFeaturesError`: what was found is not the shaft);
 * ``nan_estimate``: a non-finite estimate;
 * ``frozen_frames``: the camera returned an identical frame ``max_repeated_frames + 1`` times
   in a row (real frames always differ by sensor noise);
 * ``camera_error``: ``grab`` raised;
-* ``out_of_distribution``: the estimator's OOD guard (:mod:`cflab.models.ood`, used when
-  ``estimator.ood`` is set and ``SafetyConfig.ood_guard``) flagged ``ood_frames`` consecutive
-  frames as unlike its training data — treated like lost vision (the estimate is not trusted:
-  blind retraction);
+* ``out_of_distribution``: with ``SafetyConfig.ood_guard``, the estimator's own check
+  (:meth:`cflab.models.estimator.ForceEstimator.assess`, reached through ``predict_with_ood``:
+  the training frames' feature envelope and, when fitted, the guard of :mod:`cflab.models.ood`
+  — the same check that makes ``predict`` refuse a frame) flagged ``ood_frames`` consecutive
+  frames as unlike its training data, or the estimator raised
+  :class:`~cflab.exceptions.OutOfDistributionError` (e.g. a frame of another size) — treated
+  like lost vision (the estimate is not trusted: blind retraction);
 * ``link_lost``: the motor raised :class:`cflab.devices.LinkLostError` — it cannot be
   commanded; the firmware's watchdog stops it (the loop waits ``watchdog_wait_s`` on the twin).
 
@@ -40,6 +44,7 @@ import numpy as np
 from cflab.control.pd import PDConfig, PDForceController
 from cflab.control.references import Reference
 from cflab.devices import DeviceError, LinkLostError, WallClock  # noqa: F401  (re-exported)
+from cflab.exceptions import OutOfDistributionError
 
 __all__ = ["SafetyConfig", "ControlResult", "run_loop", "WallClock", "TruthFrameEstimator",
            "COLUMNS"]
@@ -86,7 +91,8 @@ class SafetyConfig:
     watchdog_wait_s : float
         After a lost link, how long the loop waits (rig clock) for the firmware watchdog.
     ood_guard : bool
-        Use the estimator's out-of-distribution guard when it has one (``estimator.ood``).
+        Act on the estimator's out-of-distribution flag (``predict_with_ood``) when it has one;
+        False ignores the flag (the thesis's protocol) and uses every estimate.
     ood_frames : int
         Consecutive flagged frames that trip ``out_of_distribution`` (>= 1).
     """
@@ -124,10 +130,12 @@ class SafetyConfig:
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"SafetyConfig.{n} must be an integer >= 0, got {v!r}")
         if not isinstance(self.ood_guard, bool):
-            raise ValueError(f"SafetyConfig.ood_guard must be True or False, got {self.ood_guard!r}")
+            raise ValueError("SafetyConfig.ood_guard must be True or False, "
+                             f"got {self.ood_guard!r}")
         if isinstance(self.ood_frames, bool) or not isinstance(self.ood_frames, int) \
                 or self.ood_frames < 1:
-            raise ValueError(f"SafetyConfig.ood_frames must be an integer >= 1, got {self.ood_frames!r}")
+            raise ValueError("SafetyConfig.ood_frames must be an integer >= 1, "
+                             f"got {self.ood_frames!r}")
         if self.max_reference_N is not None and not (self.max_reference_N > 0):
             raise ValueError(f"SafetyConfig.max_reference_N must be > 0 or None, "
                              f"got {self.max_reference_N!r}")
@@ -317,9 +325,9 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
 
         bar = tqdm(total=n, desc=name, unit="tick", leave=False)
     have_estimate = True
-    guarded = (safety.ood_guard and getattr(estimator, "ood", None) is not None
-               and hasattr(estimator, "predict_with_ood"))
+    assessed = hasattr(estimator, "predict_with_ood")
     ood_run = 0
+    _score = float("nan")
     try:
         for i in range(n):
             target = t0 + i * T
@@ -354,15 +362,21 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
                 rows.append((t_rel, f_des, np.nan, f_true, 0.0))
                 break
             try:
-                if guarded:
+                if assessed:
                     f_xy, flagged, _score = estimator.predict_with_ood(frame)
-                    f_xy = np.asarray(f_xy, float)
+                    f_xy, flagged = np.asarray(f_xy, float), bool(flagged) and safety.ood_guard
                 else:
                     f_xy, flagged = np.asarray(estimator.predict(frame), float), False
                 f_est = float(np.hypot(f_xy[0], f_xy[1]))
             except CatheterNotFoundError as exc:
                 reason, have_estimate = "catheter_lost", False
                 log.error("%s: catheter not found at t=%.3f s (%s): retracting", name, t_rel, exc)
+                rows.append((t_rel, f_des, np.nan, f_true, 0.0))
+                break
+            except OutOfDistributionError as exc:
+                reason, have_estimate = "out_of_distribution", False
+                log.error("%s: estimator refused the frame at t=%.3f s (%s): retracting", name,
+                          t_rel, exc)
                 rows.append((t_rel, f_des, np.nan, f_true, 0.0))
                 break
             if not math.isfinite(f_est):
@@ -478,8 +492,11 @@ def _retract(rig, estimator, safety: SafetyConfig, t0: float, reason: str,
         f_est = np.nan
         if have_estimate:
             try:
-                f_est = float(np.hypot(*np.asarray(estimator.predict(rig.camera.grab()), float)))
-            except (CatheterNotFoundError, DeviceError, ValueError):
+                frame = rig.camera.grab()
+                f_xy = (estimator.predict_with_ood(frame)[0]
+                        if hasattr(estimator, "predict_with_ood") else estimator.predict(frame))
+                f_est = float(np.hypot(*np.asarray(f_xy, float)))
+            except (CatheterNotFoundError, OutOfDistributionError, DeviceError, ValueError):
                 f_est = np.nan
         rows.append((t - t0, np.nan, f_est, _true_force(rig), -float(safety.retract_pwm)))
         if have_estimate and math.isfinite(f_est) and f_est < safety.release_N:

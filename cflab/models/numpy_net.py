@@ -8,9 +8,12 @@ layer; dropout is the identity at inference. Equality with Keras is checked in t
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from cflab.exceptions import ModelFolderError
 
 __all__ = ["NumpyNet"]
 
@@ -34,6 +37,14 @@ class NumpyNet:
         self.weights = [np.ascontiguousarray(w, dtype=np.float64) for w in weights]
         self.biases = [np.asarray(b, dtype=np.float64) for b in biases]
         self.relu = [bool(r) for r in relu]
+        n_in = None
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if w.ndim != 2 or b.shape != (w.shape[1],) or (n_in is not None and w.shape[0] != n_in):
+                raise ValueError(f"NumpyNet layer {i}: weights {w.shape} and bias {b.shape} do "
+                                 "not chain")
+            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
+                raise ValueError(f"NumpyNet layer {i}: non-finite weights")
+            n_in = w.shape[1]
 
     @property
     def n_inputs(self) -> int:
@@ -63,7 +74,8 @@ class NumpyNet:
                     raise ValueError(f"unsupported activation {act!r} in layer {layer.name}")
                 acts.append(act == "relu")
             elif kind == "BatchNormalization":
-                gamma, beta, mean, var = (np.asarray(v, dtype=np.float64) for v in layer.get_weights())
+                gamma, beta, mean, var = (np.asarray(v, dtype=np.float64)
+                                          for v in layer.get_weights())
                 scale = gamma / np.sqrt(var + layer.epsilon)
                 ws[-1] = ws[-1] * scale
                 bs[-1] = (bs[-1] - mean) * scale + beta
@@ -88,7 +100,18 @@ class NumpyNet:
 
     @classmethod
     def load(cls, path: str | Path) -> "NumpyNet":
-        with np.load(path, allow_pickle=False) as z:
-            n = int(z["n_layers"])
-            return cls([z[f"W{i}"] for i in range(n)], [z[f"b{i}"] for i in range(n)],
-                       [bool(z[f"relu{i}"]) for i in range(n)])
+        """Load what :meth:`save` wrote; a missing, truncated or incomplete file raises
+        :class:`cflab.exceptions.ModelFolderError` naming it."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                n = int(z["n_layers"])
+                return cls([z[f"W{i}"] for i in range(n)], [z[f"b{i}"] for i in range(n)],
+                           [bool(z[f"relu{i}"]) for i in range(n)])
+        except FileNotFoundError:
+            raise ModelFolderError(f"{path}: missing") from None
+        except KeyError as exc:
+            raise ModelFolderError(f"{path}: incomplete network weights (no array {exc})") from None
+        except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
+            size = Path(path).stat().st_size if Path(path).is_file() else 0
+            raise ModelFolderError(f"{path}: corrupt network weights ({size} bytes; "
+                                   f"{type(exc).__name__}: {exc})") from None

@@ -11,11 +11,20 @@ from pathlib import Path
 
 import numpy as np
 
+from cflab._validation import Integer, Optional, check_value
+from cflab.exceptions import (
+    CatheterNotFoundError,
+    ImplausibleFeaturesError,
+    OutOfDistributionError,
+)
 from cflab.models.configs import CH4_ESTIMATOR, ModelConfig
-from cflab.models.estimator import ForceEstimator
+from cflab.models.estimator import ForceEstimator, TrainingFrames
 from cflab.models.metrics import force_metrics
 from cflab.models.splits import Split, make_split
 from cflab.models.training import TrainedModel, train_config
+
+#: Reasons a frame is left out of :func:`evaluate_estimator`'s metrics.
+SKIP_REASONS = ("catheter_not_found", "implausible_features", "out_of_distribution")
 
 __all__ = ["feature_settings_for", "EstimatorTraining", "train_estimator", "evaluate_estimator",
            "noise_floor"]
@@ -93,45 +102,126 @@ def train_estimator(dataset, config: ModelConfig = CH4_ESTIMATOR, *, seed: int =
     >>> out.estimator.save("estimator")              # a folder, no pickle
     PosixPath('estimator')
     """
+    from cflab.dataset import Dataset, load_dataset
     from cflab.feature_cache import features_from_dataset
 
+    check_value(Optional(Integer(1)), "epochs", epochs)
     settings = settings or feature_settings_for(config, undistort=calibration is not None)
-    fs = features_from_dataset(dataset, settings, cache_dir=cache_dir, progress=progress,
+    ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
+    fs = features_from_dataset(ds, settings, cache_dir=cache_dir, progress=progress,
                                calibration=calibration)
     split = split or make_split(len(fs.X), seed)
     trained = train_config(config, fs.X, fs.y_N, split, y_true_N=fs.y_true_N, epochs=epochs,
                            random_state=seed)
+    frames = TrainingFrames.from_features(fs.X, fs.settings, ds.image_size, ds.meta.get("camera"))
     meta = {"config": {"no": config.no, "method": config.method,
                        "configuration": config.configuration, "layers": list(config.layers),
                        "loss": config.loss, "epochs": epochs or config.epochs},
             "seed": seed, "split": split.to_dict(), "dataset_fingerprint": fs.fingerprint,
             "test_metrics": trained.metrics, "test_metrics_true": trained.metrics_true,
-            "feature_dim": int(fs.X.shape[1])}
+            "feature_dim": int(fs.X.shape[1]), "training_frames": frames.to_dict()}
     est = ForceEstimator.from_pipeline(trained.pipeline, fs.settings, calibration=calibration,
                                        meta=meta)
     return EstimatorTraining(est, trained, fs, split)
 
 
-def evaluate_estimator(estimator: ForceEstimator, dataset, *, progress: bool = True) -> dict:
-    """Metrics of ``estimator`` on every sample of a data-set folder.
+def evaluate_estimator(estimator: ForceEstimator, dataset, *, progress: bool = True,
+                       max_rejected_fraction: float = 0.5) -> dict:
+    """Metrics of ``estimator`` on every sample of a data-set folder it accepts.
 
-    Frames where no catheter is found are skipped and counted (``n_skipped``). Returns the
-    :func:`force_metrics` dict (MAE/MSE/R² per axis and mean, ``n_samples``), plus
-    ``metrics_true`` against the twin's truth when the folder has it.
+    Each frame goes through :meth:`ForceEstimator.assess`; frames it refuses are left out and
+    counted by reason in ``skipped`` (``catheter_not_found``, ``implausible_features``,
+    ``out_of_distribution``). Returns the :func:`force_metrics` dict (MAE/MSE/R² per axis and
+    mean, ``n_samples`` = frames scored), plus ``n_skipped``, ``skipped`` (reason → indices),
+    ``metrics_true`` against the twin's truth when the folder has it, and ``camera_note`` when
+    the data set's camera (``meta.json``) differs from the training data's.
+
+    Raises
+    ------
+    FrameSizeError
+        The data set's images are not the size of the training frames (nothing is scored).
+    OutOfDistributionError
+        More than ``max_rejected_fraction`` of the frames were refused (the message counts
+        them by reason) — the data set is not like the training data.
+    DatasetError
+        The folder is not a valid data set.
     """
-    from cflab.feature_cache import features_from_dataset
+    from tqdm.auto import tqdm
 
-    fs = features_from_dataset(dataset, estimator.settings, cache_dir=None, progress=progress,
-                               on_missing="skip", calibration=estimator.calibration)
-    if len(fs.X) == 0:
-        raise ValueError(f"{dataset}: no frame of the data set gave features "
-                         f"({len(fs.skipped)} without a catheter)")
-    pred = estimator.predict_features(fs.X)
-    out = force_metrics(fs.y_N, pred)
-    out["n_skipped"] = int(len(fs.skipped))
-    if fs.y_true_N is not None:
-        out["metrics_true"] = force_metrics(fs.y_true_N, pred)
+    from cflab.dataset import Dataset, load_dataset
+
+    ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
+    estimator.check_size(*ds.image_size, what=f"{ds.path}: every image")
+    table = ds.table
+    X, rows = [], []
+    skipped: dict[str, list[int]] = {r: [] for r in SKIP_REASONS}
+    first: dict[str, str] = {}
+    for i in tqdm(range(len(ds)), desc="evaluate", unit="frame", disable=not progress):
+        idx = int(table["index"].iloc[i])
+        try:
+            est = estimator.assess(ds.read_image(i))
+        except ImplausibleFeaturesError as exc:
+            reason, why = "implausible_features", str(exc)
+        except CatheterNotFoundError as exc:
+            reason, why = "catheter_not_found", str(exc)
+        else:
+            if not est.ood:
+                X.append(est.features)
+                rows.append(i)
+                continue
+            reason, why = "out_of_distribution", est.reason
+        skipped[reason].append(idx)
+        first.setdefault(reason, f"index {idx}: {why}")
+    n_bad = sum(len(v) for v in skipped.values())
+    counts = ", ".join(f"{r.replace('_', ' ')}: {len(v)} (e.g. {first[r]})"
+                       for r, v in skipped.items() if v)
+    if not rows or n_bad > max_rejected_fraction * len(ds):
+        raise OutOfDistributionError(
+            f"{ds.path}: {n_bad} of {len(ds)} frames refused by the estimator ({counts}); "
+            "the data set is not like the estimator's training data")
+    if n_bad:
+        log.warning("%s: %d frame(s) skipped (%s)", ds.path, n_bad, counts)
+    sel = np.asarray(rows, dtype=np.int64)
+    y = ds.forces_N[sel]
+    pred = estimator.predict_features(np.stack(X))
+    out = _metrics_or_note(y, pred)
+    out["n_skipped"] = int(n_bad)
+    out["skipped"] = {r: v for r, v in skipped.items() if v}
+    true = ds.true_forces_N
+    if true is not None:
+        out["metrics_true"] = _metrics_or_note(true[sel], pred)
+    note = _camera_note(estimator, ds)
+    if note:
+        out["camera_note"] = note
     out["predictions_N"] = pred
-    out["labels_N"] = fs.y_N
-    out["index"] = np.asarray(fs.index)
+    out["labels_N"] = y
+    out["index"] = table["index"].to_numpy(dtype=np.int64)[sel]
     return out
+
+
+def _metrics_or_note(y: np.ndarray, pred: np.ndarray) -> dict:
+    """:func:`force_metrics`, with R² undefined (NaN) for fewer than two samples."""
+    if len(y) >= 2:
+        return force_metrics(y, pred)
+    err = np.abs(pred - y)
+    per = {"fx": float(err[0, 0]), "fy": float(err[0, 1]), "mean": float(err.mean())}
+    sq = {k: v * v for k, v in per.items()}
+    sq["mean"] = float(np.mean(err ** 2))
+    nan = {"fx": float("nan"), "fy": float("nan"), "mean": float("nan")}
+    return {"mae_N": per, "mse_N2": sq, "r2": nan, "mae_std_N": float(err.std()),
+            "n_samples": int(len(y))}
+
+
+def _camera_note(estimator: ForceEstimator, ds) -> str:
+    tf = estimator.training_frames
+    trained = None if tf is None else tf.camera
+    here = ds.meta.get("camera")
+    if trained is None or here is None:
+        return ""
+    a, b = trained.get("intrinsics", trained), here.get("intrinsics", here)
+    diff = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+    if not diff:
+        return ""
+    k = diff[0]
+    return (f"the data set's camera differs from the training data's ({k}: {b.get(k)!r} vs "
+            f"{a.get(k)!r}{', …' if len(diff) > 1 else ''})")

@@ -217,16 +217,23 @@ class FeatureSettings:
     # ------------------------------------------------------------------ extraction
     def points(self, image: np.ndarray, calibration: Any = None) -> np.ndarray:
         """Ordered ``(k, 2)`` points of one frame (undistorted if ``undistort``), px."""
-        if self.extractor == "centreline":
-            pts = centreline_points(image, contrast=self.contrast)
-            pts = _arc_resample(pts, max(2, int(round(_arc_length(pts) / self.skip_px)) + 1))
-        else:
-            fn = algorithm1_points if self.extractor == "algorithm1" else algorithm1_points_fast
-            pts = fn(image, self.skip_px, self.threshold,
-                     restart_offset_px=self.restart_offset_px, on_miss=self.on_miss)
+        pts = self.image_points(image)
         if self.undistort:
             pts = self._undistort(pts, calibration)
         return pts
+
+    def image_points(self, image: np.ndarray) -> np.ndarray:
+        """Ordered ``(k, 2)`` points of one frame in image pixels (never undistorted), px."""
+        if self.extractor == "centreline":
+            pts = centreline_points(image, contrast=self.contrast)
+            return _arc_resample(pts, max(2, int(round(_arc_length(pts) / self.skip_px)) + 1))
+        fn = algorithm1_points if self.extractor == "algorithm1" else algorithm1_points_fast
+        return fn(image, self.skip_px, self.threshold,
+                  restart_offset_px=self.restart_offset_px, on_miss=self.on_miss)
+
+    def undistort_points(self, points: np.ndarray, calibration: Any = None) -> np.ndarray:
+        """``points`` (k, 2) px as :meth:`points` returns them: undistorted if ``undistort``."""
+        return self._undistort(points, calibration) if self.undistort else points
 
     def extract(self, image: np.ndarray, calibration: Any = None) -> np.ndarray:
         """Fixed-length feature vector ``(x0, y0, x1, y1, …)`` of one frame, px.
