@@ -12,12 +12,23 @@ then sends the stage configuration. Its views implement the :mod:`cflab.devices`
   duty is non-zero a keep-alive ``PING`` feeds the firmware's watchdog);
 * :class:`SerialHeartbeat` — :class:`cflab.devices.Heartbeat`.
 
+Actuation is all-or-nothing: any exception in a device command (a bad value, a lost or
+implausible reply, a closed port, Ctrl-C) stops the keep-alive, so the firmware's watchdog
+zeroes the motor within ``watchdog_ms``, and sends ``STOP`` at once when the link still works
+and the motor may be running. The host's state (stage position, duty) is updated only from
+replies that pass range checks (a position within the travel limits and equal to the target, a
+duty within ±255 and equal to the command); a reply that does not is
+:class:`~cflab.exceptions.LinkInconsistentError`: the motor is stopped and further commands are
+refused until the link is opened again. ``set_pwm`` and ``move_steps`` check their argument
+before anything is sent.
+
 Every exchange is logged at DEBUG level by :meth:`SerialLink.request` (logger
 ``cflab.hardware.serial_link``); nothing is printed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import operator
@@ -27,9 +38,16 @@ import time
 
 import serial
 
+from cflab._validation import Real, check_value
 from cflab.config import HeartbeatDriveConfig, SerialPortConfig, StageConfig
 from cflab.devices import DeviceError, LinkLostError, TravelLimitError
-from cflab.exceptions import DeviceErrorCode, DeviceTravelLimitError, ProtocolVersionError  # noqa: F401
+from cflab.exceptions import (  # noqa: F401  (re-exported)
+    DeviceErrorCode,
+    DeviceTravelLimitError,
+    LinkInconsistentError,
+    ProtocolVersionError,
+    ReplyParseError,
+)
 from cflab.hardware import protocol as P
 from cflab.hardware.protocol import ErrorCode, Reply
 
@@ -40,6 +58,7 @@ __all__ = [
     "SerialHeartbeat",
     "DeviceErrorCode",
     "DeviceTravelLimitError",
+    "LinkInconsistentError",
     "ProtocolVersionError",
     "stage_limits_steps",
 ]
@@ -94,6 +113,7 @@ class SerialLink:
         self._last_exchange = time.monotonic()
         self._keepalive_stop = threading.Event()
         self._keepalive_thread: threading.Thread | None = None
+        self._inconsistent = ""  # why the link was declared inconsistent ("" while it is not)
         self.hello: tuple[int, ...] = ()
         self.stage = SerialStage(self)
         self.motor = SerialMotor(self)
@@ -149,8 +169,12 @@ class SerialLink:
         if fields[0] != P.PROTOCOL_VERSION:
             raise ProtocolVersionError(f"{self.config.port}: board speaks protocol version "
                                        f"{fields[0]}, this driver {P.PROTOCOL_VERSION}")
+        if abs(fields[1]) > P.LIMIT_ABS_MAX:
+            raise ProtocolVersionError(f"{self.config.port}: HELLO reports an impossible stage "
+                                       f"position {fields[1]}")
         self.hello = fields
         self._position = fields[1]
+        self._inconsistent = ""
         sc = self.stage_config
         self.request("CFG", *self.limits_steps, max(1, round(sc.step_rate_hz)),
                      round(sc.settle_s * 1000), self.config.watchdog_ms)
@@ -158,13 +182,16 @@ class SerialLink:
                  fields[0], self._position)
 
     def close(self) -> None:
-        """Stop the motor (best effort), stop the keep-alive and close the port."""
+        """Stop the keep-alive, send ``STOP`` (best effort, whatever the host believes the duty
+        is: a lost reply can leave host and board disagreeing) and close the port."""
         self.stop_keepalive()
-        if self._ser is not None and self.motor.pwm:
+        if self._ser is not None:
             try:
-                self.motor.stop()
+                self.request("STOP", retries=1)
+                self.motor.pwm = 0
             except DeviceError as exc:
-                log.warning("%s: could not stop the motor on close: %s", self.config.port, exc)
+                log.warning("%s: could not stop the motor on close (the firmware watchdog "
+                            "stops it): %s", self.config.port, exc)
         self._close_port()
 
     def _close_port(self) -> None:
@@ -310,12 +337,87 @@ class SerialLink:
                           retries + 1)
             raise LinkLostError(f"{self.config.port}: {text}: {why} after {retries + 1} attempt(s)")
 
-    def ping(self) -> tuple[int, int, int]:
+    def ping(self, *, timeout_s: float | None = None) -> tuple[int, int, int]:
         """``PING``: ``(position_steps, pwm, flags)``; flags bit 0 moving, 1 heartbeat, 2 watchdog
-        tripped."""
-        pos, pwm, flags = self.request("PING").ints()
-        self._position = pos
+        tripped. The host's position and duty are updated from the reply once it passed the
+        range checks."""
+        with self.command("PING"):
+            rep = self.request("PING", timeout_s=timeout_s)
+            vals = self._reply_ints(rep, "PING", 3)
+            pos, pwm, flags = vals
+            lo, hi = self.limits_steps
+            if not (lo <= pos <= hi and abs(pwm) <= P.PWM_MAX and 0 <= flags <= 7):
+                self._declare_inconsistent(f"PING reply {vals} is out of range (position within "
+                                           f"[{lo}, {hi}], duty within ±{P.PWM_MAX})")
+            self._position = pos
+            if pwm != self.motor.pwm:
+                log.info("%s: the board's duty is %d (host had %d%s)", self.config.port, pwm,
+                         self.motor.pwm, ", watchdog tripped" if flags & 4 else "")
+                self.motor.pwm = pwm
+                if not pwm:
+                    self._keepalive_stop.set()
         return pos, pwm, flags
+
+    # ------------------------------------------------------------------ fail-safe
+    @contextlib.contextmanager
+    def command(self, what: str, *, allow_inconsistent: bool = False):
+        """Context of one device command: refused on an inconsistent link; any exception
+        inside (also ``KeyboardInterrupt``) stops the motor (:meth:`fail_safe`) and is
+        re-raised."""
+        if self._inconsistent and not allow_inconsistent:
+            raise LinkInconsistentError(f"{self.config.port}: {what} refused: the link was "
+                                        f"declared inconsistent ({self._inconsistent}); close "
+                                        "and open it again")
+        try:
+            yield
+        except BaseException as exc:
+            if not getattr(exc, "motor_stopped", False):
+                self.fail_safe(f"{what} failed ({type(exc).__name__}: {exc})")
+            raise
+
+    def fail_safe(self, why: str, *, force_stop: bool = False) -> bool:
+        """Stop the keep-alive (the firmware watchdog then zeroes the duty within
+        ``watchdog_ms``) and, when the motor may be running and the port is open, send ``STOP``.
+
+        Returns whether a ``STOP`` was acknowledged. The host's duty is 0 afterwards either way
+        (acknowledged, or zeroed by the watchdog once the keep-alive has ended).
+        """
+        was_alive = self._keepalive_thread is not None and self._keepalive_thread.is_alive()
+        self.stop_keepalive()
+        motor = self.motor
+        stopped = False
+        if self._ser is not None and (force_stop or motor.pwm or motor.uncertain):
+            try:
+                rep = self.request("STOP", retries=1)
+                stopped = rep.values == ("0",)
+            except (DeviceError, ReplyParseError) as exc:
+                log.error("%s: %s; STOP failed too (%s): relying on the firmware watchdog "
+                          "(%d ms)", self.config.port, why, exc, self.config.watchdog_ms)
+            else:
+                log.error("%s: %s; motor stopped", self.config.port, why)
+        elif was_alive:
+            log.warning("%s: %s; keep-alive stopped", self.config.port, why)
+        motor.pwm = 0
+        motor.uncertain = False
+        return stopped
+
+    def _declare_inconsistent(self, why: str) -> None:
+        """Refuse further commands, stop the motor and raise :class:`LinkInconsistentError`."""
+        self._inconsistent = why
+        self.fail_safe(f"link inconsistent: {why}", force_stop=True)
+        exc = LinkInconsistentError(f"{self.config.port}: {why}; the motor was stopped and the "
+                                    "link refuses further commands until it is opened again")
+        exc.motor_stopped = True  # command() does not repeat the fail-safe
+        raise exc
+
+    def _reply_ints(self, rep: Reply, what: str, n: int) -> tuple[int, ...]:
+        try:
+            vals = rep.ints()
+        except ReplyParseError:
+            vals = ()
+        if len(vals) != n:
+            self._declare_inconsistent(f"{what} reply {rep.values} is not {n} integer(s)")
+        return vals
 
     # ------------------------------------------------------------------ keep-alive
     def _start_keepalive(self) -> None:
@@ -340,8 +442,8 @@ class SerialLink:
             if time.monotonic() - self._last_exchange < period_s:
                 continue
             try:
-                self.request("PING", timeout_s=period_s)
-            except DeviceError as exc:
+                self.ping(timeout_s=period_s)
+            except DeviceError as exc:  # ping's command context has stopped the motor
                 log.warning("%s: keep-alive failed: %s", self.config.port, exc)
                 return
 
@@ -375,19 +477,29 @@ class SerialStage:
         TravelLimitError
             The target leaves the limits (checked here and again by the firmware); nothing moves.
         """
-        if isinstance(n, bool):
-            raise TypeError(f"move_steps needs an integer, got {n!r}")
-        n = operator.index(n)
-        lo, hi = self._link.limits_steps
-        target = self.position_steps + n
-        if not lo <= target <= hi:
-            raise TravelLimitError(
-                f"move of {n} micro-steps to {target} ({target * self.step_m * 1e3:.3f} mm) "
-                f"leaves the travel limits [{lo}, {hi}] micro-steps")
-        sc = self._link.stage_config
-        expected_s = abs(n) / sc.step_rate_hz + sc.settle_s
-        rep = self._link.request("MOVE", n, timeout_s=self._link.config.timeout_s + expected_s)
-        self._link._position = rep.ints()[0]
+        link = self._link
+        with link.command(f"MOVE {n!r}"):
+            if isinstance(n, bool):
+                raise TypeError(f"move_steps needs an integer, got {n!r}")
+            try:
+                n = operator.index(n)
+            except TypeError:
+                raise TypeError(f"move_steps needs an integer number of micro-steps, "
+                                f"got {n!r}") from None
+            lo, hi = link.limits_steps
+            target = self.position_steps + n
+            if not lo <= target <= hi:
+                raise TravelLimitError(
+                    f"move of {n} micro-steps to {target} ({target * self.step_m * 1e3:.3f} mm) "
+                    f"leaves the travel limits [{lo}, {hi}] micro-steps")
+            sc = link.stage_config
+            expected_s = abs(n) / sc.step_rate_hz + sc.settle_s
+            rep = link.request("MOVE", n, timeout_s=link.config.timeout_s + expected_s)
+            (pos,) = link._reply_ints(rep, "MOVE", 1)
+            if pos != target:
+                link._declare_inconsistent(f"MOVE {n} from {target - n} answered position {pos}, "
+                                           f"not {target} (travel [{lo}, {hi}])")
+            link._position = pos
 
 
 class SerialMotor:
@@ -402,22 +514,45 @@ class SerialMotor:
     def __init__(self, link: SerialLink) -> None:
         self._link = link
         self.pwm = 0
+        #: True while a duty command's outcome is unknown (sent, not yet acknowledged).
+        self.uncertain = False
 
     def set_pwm(self, pwm: int) -> None:
-        """Command a signed duty; values outside −255…255 are clamped (floats are rounded)."""
-        value = int(max(-P.PWM_MAX, min(P.PWM_MAX, round(pwm))))
-        self._link.request("PWM", value)
-        self.pwm = value
-        if value:
-            self._link._start_keepalive()
-        else:
-            self._link.stop_keepalive()
+        """Command a signed duty; values outside −255…255 are clamped (floats are rounded).
+
+        Raises
+        ------
+        ConfigError
+            ``pwm`` is not a finite number (nothing is sent; a running motor is stopped).
+        LinkLostError
+            No valid reply (the motor is stopped: ``STOP``, or the watchdog).
+        """
+        link = self._link
+        with link.command(f"PWM {pwm!r}"):
+            check_value(Real(), "pwm", pwm)
+            value = int(max(-P.PWM_MAX, min(P.PWM_MAX, round(pwm))))
+            self.uncertain = True
+            rep = link.request("PWM", value)
+            (got,) = link._reply_ints(rep, "PWM", 1)
+            if got != value:
+                link._declare_inconsistent(f"PWM {value} answered duty {got}")
+            self.pwm, self.uncertain = got, False
+            if value:
+                link._start_keepalive()
+            else:
+                link.stop_keepalive()
 
     def stop(self) -> None:
-        """Duty 0 at once."""
-        self._link.request("STOP")
-        self.pwm = 0
-        self._link.stop_keepalive()
+        """Duty 0 at once (also on a link declared inconsistent)."""
+        link = self._link
+        with link.command("STOP", allow_inconsistent=True):
+            link.stop_keepalive()
+            self.uncertain = True
+            rep = link.request("STOP")
+            (got,) = link._reply_ints(rep, "STOP", 1)
+            if got != 0:
+                link._declare_inconsistent(f"STOP answered duty {got}")
+            self.pwm, self.uncertain = 0, False
 
 
 class SerialHeartbeat:
@@ -443,13 +578,17 @@ class SerialHeartbeat:
             Amplitude or rate outside what the firmware accepts (1…4000 micro-steps, 0.001…5 Hz,
             peak speed ``2π·A·f`` ≤ 4000 micro-steps/s).
         """
-        amp = round(amplitude_m / self.step_m)
-        rate_mHz = round(rate_hz * 1000)
-        if not P.heartbeat_ok(amp, rate_mHz):
-            raise ValueError(f"heartbeat amplitude {amplitude_m} m ({amp} micro-steps) at "
-                             f"{rate_hz} Hz is outside the firmware's range")
-        self._link.request("HB", amp, rate_mHz)
+        with self._link.command("HB"):
+            check_value(Real(), "heartbeat amplitude_m", amplitude_m)
+            check_value(Real(), "heartbeat rate_hz", rate_hz)
+            amp = round(amplitude_m / self.step_m)
+            rate_mHz = round(rate_hz * 1000)
+            if not P.heartbeat_ok(amp, rate_mHz):
+                raise ValueError(f"heartbeat amplitude {amplitude_m} m ({amp} micro-steps) at "
+                                 f"{rate_hz} Hz is outside the firmware's range")
+            self._link.request("HB", amp, rate_mHz)
 
     def stop(self) -> None:
         """Stop oscillating; the firmware steps back to the rest position."""
-        self._link.request("HBSTOP")
+        with self._link.command("HBSTOP"):
+            self._link.request("HBSTOP")

@@ -49,6 +49,11 @@ class BoardFaults:
         Read and execute requests but never answer (a dead link).
     version : int or None
         Protocol version to announce in ``HELLO`` (``None``: the real one).
+    forge_replies : int
+        Replace the values of this many upcoming ``OK`` replies by ``forge_values`` (well
+        formed, correct CRC and sequence number: a board or link that lies).
+    forge_values : bytes
+        The forged values, e.g. ``b"99999"``.
     """
 
     drop_replies: int = 0
@@ -57,6 +62,8 @@ class BoardFaults:
     delay_s: float = 0.0
     mute: bool = False
     version: int | None = None
+    forge_replies: int = 0
+    forge_values: bytes = b""
 
 
 class EmulatedBoard(PtyDevice):
@@ -211,6 +218,10 @@ class EmulatedBoard(PtyDevice):
             return
         if f.delay_s:
             time.sleep(f.delay_s)
+        if f.forge_replies > 0 and b" OK" in line:
+            f.forge_replies -= 1
+            seq = line.split(b" ", 1)[0]
+            line = P.frame(b"%s OK %s" % (seq, f.forge_values))
         if f.wrong_seq_replies > 0:
             f.wrong_seq_replies -= 1
             seq, rest = line.split(b" ", 1)
