@@ -405,3 +405,61 @@ def test_control_loop_through_firmware_then_killed_watchdog_stops_motor(sim_boar
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def _duty_zero_within(board: SimBoard, index: int, t_exc: float) -> tuple[float, float]:
+    """Wait until the duty is 0; return (wall s after ``t_exc``, simulated ms from the last line
+    the firmware received before the stop)."""
+    deadline = time.monotonic() + 5.0
+    while board.duty() != 0 and time.monotonic() < deadline:
+        time.sleep(0.005)
+    wall = time.monotonic() - t_exc
+    changes = board.duty_changes(index)
+    assert changes and changes[-1][1] == 0, changes
+    rx = [e for e in board.lines(index, "RX") if e.cycle <= changes[-1][0]]
+    return wall, (changes[-1][0] - rx[-1].cycle) / CYCLES_PER_MS if rx else 0.0
+
+
+def test_failed_motor_command_stops_the_motor(sim_board, monkeypatch):
+    """Issue 21: after any exception in a motor command the firmware's duty is 0 within 300 ms
+    (a bad value and a lost reply: STOP at once; a closed port: the keep-alive ends and the
+    watchdog fires 300 ms after the last line the firmware received)."""
+    from cflab.devices import LinkLostError
+
+    link = _link(sim_board, timeout_s=0.2, retries=1)
+    try:
+        # a bad value while running: nothing of it is sent, STOP is
+        link.motor.set_pwm(80)
+        assert sim_board.duty() == 80
+        i = sim_board.poll()
+        with pytest.raises(ValueError, match="pwm must be a finite number"):
+            link.motor.set_pwm(float("nan"))
+        wall, _ = _duty_zero_within(sim_board, i, time.monotonic())
+        assert wall <= 0.3 and link.motor.pwm == 0
+        assert not any(b"nan" in e.value.lower() for e in sim_board.lines(i, "RX"))
+
+        # lost replies: the host cannot know the duty; STOP goes out anyway
+        link.motor.set_pwm(90)
+        i = sim_board.poll()
+        read = link._ser.read
+        monkeypatch.setattr(link._ser, "read", lambda n=1: b"")
+        with pytest.raises(LinkLostError):
+            link.motor.set_pwm(120)
+        t_exc = time.monotonic()
+        monkeypatch.setattr(link._ser, "read", read)
+        wall, _ = _duty_zero_within(sim_board, i, t_exc)
+        assert wall <= 0.3 and link.motor.pwm == 0
+
+        # the port closes under a running motor: the watchdog stops it
+        link.motor.set_pwm(120)
+        assert sim_board.duty() == 120
+        i = sim_board.poll()
+        link._ser.close()
+        with pytest.raises(LinkLostError):
+            link.motor.set_pwm(100)
+        t_exc = time.monotonic()
+        wall, silent_ms = _duty_zero_within(sim_board, i, t_exc)
+        assert silent_ms <= 310.0, silent_ms
+        assert link.motor.pwm == 0, "the host must not claim a running motor"
+    finally:
+        link._close_port()
