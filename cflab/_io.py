@@ -1,25 +1,97 @@
-"""Crash-safe file writes shared by the data set, caches, reports and saved models."""
+"""Crash-safe file writes shared by the data set, caches, reports and saved models, and the
+one place that turns operating-system faults (disk full, read-only, permission, a file where a
+folder is needed) into a :class:`cflab.exceptions.StorageError` that says what was written."""
 
 from __future__ import annotations
 
+import errno
 import os
 from pathlib import Path
 
-__all__ = ["atomic_write_bytes", "atomic_write_text"]
+from cflab.exceptions import StorageError
+
+__all__ = ["atomic_write_bytes", "atomic_write_text", "storage_error", "check_writable_dir",
+           "check_writable_file",
+           "TMP_SUFFIX"]
+
+#: Suffix of the temporary files :func:`atomic_write_bytes` renames into place.
+TMP_SUFFIX = ".tmp"
+
+_HINTS = {
+    errno.ENOSPC: "the disk is full",
+    errno.EDQUOT: "the disk quota is exhausted",
+    errno.EROFS: "the file system is read-only",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted",
+    errno.ENOTDIR: "a path component is a file, not a folder",
+    errno.EISDIR: "the path is a folder, not a file",
+    errno.EEXIST: "a file of that name is in the way",
+}
+
+
+def storage_error(exc: OSError, what: str, path: str | Path | None = None) -> StorageError:
+    """A :class:`StorageError` for ``exc`` raised while ``what`` (e.g. "writing sample 57"),
+    naming the file and the cause in words."""
+    if isinstance(exc, StorageError):
+        return exc
+    path = path if path is not None else exc.filename
+    cause = _HINTS.get(exc.errno, exc.strerror or type(exc).__name__)
+    return StorageError(exc.errno or 0, f"{what}: {cause} ({exc.strerror or exc})",
+                        str(path) if path is not None else None)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` so that a crash leaves the old file or the new one, never half:
-    a temporary file beside it, flushed and fsync'ed, then renamed over it."""
+    a temporary file beside it, flushed and fsync'ed, then renamed over it. On an OS error the
+    temporary file is removed and :class:`StorageError` raised."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    tmp = path.with_name(path.name + TMP_SUFFIX)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise storage_error(exc, f"writing {path}", path) from None
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
     """:func:`atomic_write_bytes` of UTF-8 text."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def check_writable_dir(path: str | Path, what: str = "output folder") -> Path:
+    """Make sure ``path`` is (or can be created as) a folder we can write into, before long
+    work: creates it, then writes and removes a probe file. Raises :class:`StorageError`."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise StorageError(errno.ENOTDIR, f"{what} {path} is a file, not a folder", str(path))
+    probe = path / f".cflab-write-test-{os.getpid()}{TMP_SUFFIX}"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with open(probe, "wb") as fh:
+            fh.write(b"ok")
+            fh.flush()
+            os.fsync(fh.fileno())
+        probe.unlink()
+    except OSError as exc:
+        try:
+            probe.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise storage_error(exc, f"cannot write into the {what} {path}", path) from None
+    return path
+
+
+def check_writable_file(path: str | Path, what: str = "output file") -> Path:
+    """Make sure ``path`` can be written (its folder writable, the path not a folder)."""
+    path = Path(path)
+    if path.is_dir():
+        raise StorageError(errno.EISDIR, f"{what} {path} is a folder, not a file", str(path))
+    check_writable_dir(path.parent if str(path.parent) else Path("."), f"folder of the {what}")
+    return path

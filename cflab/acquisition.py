@@ -9,15 +9,18 @@ a real rig: it only talks to the :class:`cflab.devices.Rig` protocols.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from cflab._validation import Integer, Real, Validated
 from cflab.config import config_to_dict
 from cflab.dataset import DatasetWriter, load_dataset
 from cflab.devices import ResumePoint, Rig
+from cflab.exceptions import DatasetError, TravelLimitError
 
 __all__ = ["AcquisitionPlan", "AcquisitionResult", "acquire", "QUICK_SAMPLES",
            "QUICK_ESTIMATOR_PLAN", "FULL_TRAVEL_MICROSTEPS"]
@@ -31,7 +34,7 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class AcquisitionPlan:
+class AcquisitionPlan(Validated):
     """Which stage moves to make.
 
     Parameters
@@ -48,24 +51,42 @@ class AcquisitionPlan:
         Extra host-side wait after the acknowledge, before the frame.
     """
 
+    _prefix = "plan"
+    _constraints = {
+        "n_samples": Integer(1, 10_000_000),
+        "microsteps_per_sample": Integer(1, 1_000_000),
+        "cycles": Integer(0, 100_000),
+        "settle_s": Real(0.0, 3600.0),
+    }
+
     n_samples: int = 2000
     microsteps_per_sample: int = 3
     cycles: int = 0
     settle_s: float = 0.0
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.n_samples, int) or self.n_samples < 1:
-            raise ValueError(f"plan.n_samples must be a positive integer, got {self.n_samples!r}")
-        if not isinstance(self.microsteps_per_sample, int) or self.microsteps_per_sample < 1:
-            raise ValueError("plan.microsteps_per_sample must be a positive integer, "
-                             f"got {self.microsteps_per_sample!r}")
-        if not isinstance(self.cycles, int) or self.cycles < 0:
-            raise ValueError(f"plan.cycles must be an integer >= 0, got {self.cycles!r}")
+    def _check_relations(self) -> None:
         if self.cycles and self.n_samples < 2 * self.cycles:
             raise ValueError(f"plan.n_samples={self.n_samples} is too small for "
                              f"{self.cycles} loading/unloading cycles")
-        if not np.isfinite(self.settle_s) or self.settle_s < 0:
-            raise ValueError(f"plan.settle_s must be >= 0, got {self.settle_s!r}")
+
+    def check_travel(self, stage, start_steps: int = 0) -> None:
+        """Raise :class:`TravelLimitError` (before anything moves) when the plan, started at
+        ``start_steps``, would take ``stage`` (a :class:`cflab.devices.Stage`) past its travel
+        limits; the message names the first sample that would."""
+        lo_m, hi_m = stage.limits_m
+        step_m = stage.step_m
+        lo, hi = math.ceil(lo_m / step_m - 1e-9), math.floor(hi_m / step_m + 1e-9)
+        pos = int(start_steps) + np.cumsum(self.step_deltas())
+        out = np.flatnonzero((pos < lo) | (pos > hi))
+        if out.size:
+            k = int(out[0])
+            raise TravelLimitError(
+                f"the plan ({self.n_samples} samples x {self.microsteps_per_sample} micro-steps"
+                f"{f', {self.cycles} cycle(s)' if self.cycles else ''}) leaves the stage travel "
+                f"at sample {k}: {int(pos[k])} micro-steps ({pos[k] * step_m * 1e3:.3f} mm) is "
+                f"outside [{lo_m * 1e3:.3f}, {hi_m * 1e3:.3f}] mm; it reaches "
+                f"{pos.max() * step_m * 1e3:.3f} mm. Use fewer samples or micro-steps per "
+                "sample; nothing was moved")
 
     def step_deltas(self) -> np.ndarray:
         """Signed micro-steps commanded before each sample, shape (n_samples,)."""
@@ -154,22 +175,32 @@ def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, s
             "seed": int(seed), "backend": rig.backend,
             "force_frame": "force on the catheter tip, bending-plane axes (x along the clamped "
                            "tangent, y toward the bending side), N"}
+    plan.check_travel(rig.stage, rig.stage.position_steps)
     writer = DatasetWriter(out, meta, columns, overwrite=overwrite)
     done = writer.open(resume)
     deltas = plan.step_deltas()
     if done > plan.n_samples:
-        raise ValueError(f"{out}: holds {done} samples, more than the planned {plan.n_samples}")
+        writer.close()
+        raise DatasetError(f"{out}: holds {done} samples, more than the planned {plan.n_samples}")
     if done == plan.n_samples:
         writer.close()
         log.info("%s is complete (%d samples); nothing to acquire", out, done)
         return AcquisitionResult(Path(out), done, 0, time.perf_counter() - t0, int(seed), plan)
     if done:
+        try:
+            writer.verify(done, full=True)  # never append to a broken set
+        except BaseException:
+            writer.close()
+            raise
         rows = writer.stored_rows()
         expected = np.cumsum(deltas[:done])
         stored = np.array([int(r["stage_steps"]) for r in rows], dtype=np.int64)
         if not np.array_equal(stored, expected):
+            writer.close()
             bad = np.flatnonzero(stored != expected)[:5].tolist()
-            raise ValueError(f"{out}/forces.csv: stage_steps at rows {bad} do not follow the plan")
+            raise DatasetError(f"{out}/forces.csv: stage_steps at rows {bad} do not follow the "
+                               "plan (a set repaired with gaps keeps its samples but cannot be "
+                               "resumed: acquire into another folder)")
         point = ResumePoint(stage_steps=stored.tolist(), samples_done=done,
                             t_s=float(rows[-1]["t_s"]), tare=writer.meta["tare"])
         rig.resume(point)

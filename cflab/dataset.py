@@ -15,7 +15,15 @@ complete, s); the twin adds the ground truth ``fx_true_N``, ``fy_true_N`` and ``
 Crash safety (:class:`DatasetWriter`): each image is written to a temporary file, flushed,
 fsync'ed and renamed into place; only then is its CSV row appended, flushed and fsync'ed. A
 process killed at any moment leaves either a complete sample or an orphan image without a row
-(removed by :meth:`DatasetWriter.open` on resume) and at most a partial last CSV line (cut).
+(removed by :meth:`DatasetWriter.open` on resume) and at most a partial last CSV line (cut). An
+OS error while writing a sample (disk full, ...) removes what that sample had written, so the
+folder still loads, and raises :class:`cflab.exceptions.StorageError`.
+
+Broken sets: before a resume appends, every stored sample is verified (its row complete and
+numeric, its image present and fully decodable, all images one size); a set that fails raises
+:class:`cflab.exceptions.BrokenDatasetError` and is never appended to. :func:`repair_dataset`
+(``python -m cflab repair``) keeps every good sample, or only the good prefix so the acquisition
+can resume (``acquire --truncate-to-valid``), and moves everything else aside, deleting nothing.
 """
 
 from __future__ import annotations
@@ -26,19 +34,29 @@ import hashlib
 import io
 import json
 import logging
+import math
 import os
+import re
+import shutil
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
 
 from cflab import __version__
+from cflab._io import TMP_SUFFIX, storage_error
 from cflab._io import atomic_write_bytes as _atomic_write
-from cflab.exceptions import DatasetError  # noqa: F401
+from cflab.exceptions import BrokenDatasetError, DatasetError, StorageError  # noqa: F401
 
-__all__ = ["DatasetError", "Dataset", "DatasetWriter", "load_dataset", "REQUIRED_COLUMNS"]
+__all__ = ["DatasetError", "BrokenDatasetError", "Dataset", "DatasetWriter", "load_dataset",
+           "repair_dataset", "RepairResult", "REQUIRED_COLUMNS", "VERIFY_LEVELS"]
+
+#: ``load_dataset(verify=...)``: "none" (no image read), "header" (PNG headers only), "full"
+#: (every image decoded).
+VERIFY_LEVELS = ("none", "header", "full")
+_WRITER_IMAGE = re.compile(r"images/(\d{6})\.png\Z")
 
 log = logging.getLogger(__name__)
 
@@ -55,19 +73,25 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def _image_size(path: Path) -> tuple[int, int] | None:
-    """(width, height) of a PNG from its header, or of any image OpenCV reads; None if unreadable."""
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(24)
-    except OSError:
-        return None
-    if len(head) >= 24 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
-        w, h = struct.unpack(">II", head[16:24])
-        return (w, h) if w > 0 and h > 0 else None
+def _image_size(path: Path, full: bool = False) -> tuple[int, int] | None:
+    """(width, height) of an image, None if unreadable: from a PNG's header, or (``full``, and
+    for other formats) by decoding the whole image with OpenCV (a cut file does not decode)."""
+    if not full:
+        try:
+            with open(path, "rb") as fh:
+                head = fh.read(24)
+        except OSError:
+            return None
+        if len(head) >= 24 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+            w, h = struct.unpack(">II", head[16:24])
+            return (w, h) if w > 0 and h > 0 else None
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        data = np.fromfile(str(path), dtype=np.uint8)
+    except OSError:
+        return None
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     return None if img is None else (img.shape[1], img.shape[0])
 
 
@@ -140,7 +164,8 @@ class Dataset:
         return h.hexdigest()
 
 
-def load_dataset(path: str | Path, *, check_images: bool = True) -> Dataset:
+def load_dataset(path: str | Path, *, check_images: bool = True,
+                 verify: str | None = None) -> Dataset:
     """Read and check a data-set folder.
 
     Parameters
@@ -149,7 +174,11 @@ def load_dataset(path: str | Path, *, check_images: bool = True) -> Dataset:
         Folder holding ``forces.csv``, images and optionally ``meta.json``.
     check_images : bool
         Check every image exists, is readable and has the same size (PNG headers are read
-        without decoding; other formats are decoded).
+        without decoding; other formats are decoded). ``False`` is ``verify="none"``.
+    verify : {"none", "header", "full"}, optional
+        How much of each image to check: nothing, its header (default with
+        ``check_images``), or a full decode of every image (finds cut or corrupt files; a
+        few ms per image).
 
     Raises
     ------
@@ -168,9 +197,14 @@ def load_dataset(path: str | Path, *, check_images: bool = True) -> Dataset:
     """
     import pandas as pd
 
+    if verify is None:
+        verify = "header" if check_images else "none"
+    if verify not in VERIFY_LEVELS:
+        raise ValueError(f"verify must be one of {VERIFY_LEVELS}, got {verify!r}")
     path = Path(path)
     if not path.is_dir():
-        raise DatasetError(f"{path}: data-set folder does not exist")
+        raise DatasetError(f"{path}: data-set folder does not exist"
+                           + (" (it is a file)" if path.exists() else ""))
     csv_path = path / "forces.csv"
     if not csv_path.is_file():
         raise DatasetError(f"{csv_path}: missing (a data set needs forces.csv)")
@@ -210,20 +244,21 @@ def load_dataset(path: str | Path, *, check_images: bool = True) -> Dataset:
         vals = pd.to_numeric(table[col], errors="coerce")
         bad = table["index"][~np.isfinite(vals.to_numpy(dtype=float))].tolist()
         if bad:
-            raise DatasetError(f"{csv_path}: NaN, infinite or non-numeric {col} at index {_rows_str(bad)}")
+            raise DatasetError(f"{csv_path}: NaN, infinite or non-numeric {col} at index "
+                               f"{_rows_str(bad)}")
         table[col] = vals.astype(float)
     if table["image"].isna().any():
         bad = table["index"][table["image"].isna()].tolist()
         raise DatasetError(f"{csv_path}: empty 'image' at index {_rows_str(bad)}")
     size: tuple[int, int] | None = None
-    if check_images:
+    if verify != "none":
         missing_files, unreadable, sizes = [], [], {}
         for i, name in zip(table["index"], table["image"]):
             p = path / name
             if not p.is_file():
                 missing_files.append(name)
                 continue
-            s = _image_size(p)
+            s = _image_size(p, full=verify == "full")
             if s is None:
                 unreadable.append(name)
             else:
@@ -284,19 +319,29 @@ class DatasetWriter:
         if meta_path.exists() or csv_path.exists():
             old = {}
             try:
-                old = json.loads(meta_path.read_text(encoding="utf-8")) if meta_path.exists() else {}
-            except json.JSONDecodeError:
+                if meta_path.exists():
+                    old = json.loads(meta_path.read_text(encoding="utf-8"))
+            except (json.JSONDecodeError, UnicodeDecodeError):
                 old = {"identity": "<unreadable meta.json>"}
             same = old.get("identity") == self.meta.get("identity")
             if not same or not resume:
+                bench = ("; it was recorded on the bench (backend 'hardware'): deleting it loses "
+                         "that bench time" if _backend_of(old) == "hardware" else "")
                 if not self.overwrite:
                     if not same:
                         diff = _diff(old.get("identity"), self.meta.get("identity"))
                         raise DatasetError(
-                            f"{p}: holds a data set with a different configuration ({diff}); "
-                            "choose another folder or pass overwrite=True (--overwrite)")
-                    raise DatasetError(f"{p}: already holds a data set; pass resume=True "
-                                       "(--resume) to continue it or overwrite=True (--overwrite)")
+                            f"{p}: holds a data set with a different configuration ({diff}) — "
+                            f"stored: {_describe(old.get('identity'))}; requested: "
+                            f"{_describe(self.meta.get('identity'))}{bench}. Choose "
+                            "another folder, or pass overwrite=True (--overwrite), which DELETES "
+                            "the stored data set and acquires anew")
+                    raise DatasetError(f"{p}: already holds a data set of this configuration"
+                                       f"{bench}; pass resume=True (--resume) to continue it, or "
+                                       "overwrite=True (--overwrite), which DELETES it and "
+                                       "acquires anew")
+                log.warning("%s: overwrite=True: deleting the stored data set (%s)%s", p,
+                            _describe(old.get("identity")), bench)
                 self._wipe()
         p.mkdir(parents=True, exist_ok=True)
         images.mkdir(exist_ok=True)
@@ -320,6 +365,8 @@ class DatasetWriter:
 
     def _recover(self, csv_path: Path, images: Path) -> int:
         header = ",".join(self.columns) + "\n"
+        for f in self.path.glob("*" + TMP_SUFFIX):  # an interrupted atomic write
+            f.unlink()
         if not csv_path.exists() or csv_path.stat().st_size == 0:
             _atomic_write(csv_path, header.encode())
             n = 0
@@ -327,26 +374,80 @@ class DatasetWriter:
             raw = csv_path.read_bytes()
             if not raw.endswith(b"\n"):  # a row cut by a crash: drop it
                 cut = raw.rfind(b"\n") + 1
-                log.warning("%s: dropping a partial last line (%d bytes)", csv_path, len(raw) - cut)
+                log.warning("%s: dropping a partial last line (%d bytes)", csv_path,
+                            len(raw) - cut)
                 raw = raw[:cut]
                 with open(csv_path, "r+b") as fh:
                     fh.truncate(cut)
                     fh.flush()
                     os.fsync(fh.fileno())
-            lines = raw.decode("utf-8").splitlines()
+            try:
+                lines = raw.decode("utf-8").splitlines()
+            except UnicodeDecodeError as exc:
+                raise BrokenDatasetError(f"{csv_path}: not UTF-8 text ({exc})", self.path) from None
             if not lines or lines[0] + "\n" != header:
-                raise DatasetError(f"{csv_path}: header {lines[:1]} does not match {header.strip()!r}")
-            rows = list(csv.reader(io.StringIO("\n".join(lines[1:]))))
-            for k, row in enumerate(rows):
-                if len(row) != len(self.columns) or int(row[0]) != k:
-                    raise DatasetError(f"{csv_path}: row {k + 1} is not sample {k} ({row[:2]}); "
-                                       "the data set is not a clean prefix and cannot be resumed")
-            n = len(rows)
-        # images without a row (crash between image and row) and temporary files go
+                raise DatasetError(f"{csv_path}: header {lines[:1]} does not match "
+                                   f"{header.strip()!r}")
+            n = len(lines) - 1
+        # images without a row: a crash between image and row leaves at most sample n's
+        extra = []
         for f in images.iterdir():
             stem = f.name.split(".")[0]
-            if f.name.endswith(".tmp") or (stem.isdigit() and int(stem) >= n):
+            if f.name.endswith(TMP_SUFFIX) or (stem.isdigit() and int(stem) == n):
                 f.unlink()
+            elif stem.isdigit() and int(stem) > n:
+                extra.append(f.name)
+        if extra:
+            raise BrokenDatasetError(
+                f"{self.path}: {len(extra)} image(s) beyond the {n} listed samples "
+                f"({sorted(extra)[:3]}…): rows are missing from forces.csv. " + _REPAIR_HINT,
+                self.path, n)
+        self.verify(n, full=False)
+        return n
+
+    def verify(self, n: int | None = None, *, full: bool = True) -> int:
+        """Check the first ``n`` stored samples (all when None) before appending: each row
+        complete (all columns, index = its position, the writer's image name, numeric values
+        finite), each image present and — with ``full`` — decoding completely, all images of
+        one size. Returns the count checked.
+
+        Raises
+        ------
+        BrokenDatasetError
+            Naming the bad samples, how many good ones precede the first, and the repair
+            commands.
+        """
+        rows = _read_rows(self.path / "forces.csv")
+        if n is None:
+            n = len(rows)
+        text_cols = {"image", "contact"}
+        bad: dict[int, str] = {}
+        sizes: dict[tuple[int, int], list[int]] = {}
+        for k, row in enumerate(rows[:n]):
+            why = _row_problem(k, row, self.columns, text_cols)
+            if not why:
+                size = _image_size(self.path / row[1], full=full)
+                if size is None:
+                    why = (f"image {row[1]} is missing" if not (self.path / row[1]).is_file()
+                           else f"image {row[1]} does not decode")
+                else:
+                    sizes.setdefault(size, []).append(k)
+            if why:
+                bad[k] = why
+        if len(sizes) > 1:
+            common = max(sizes, key=lambda s_: len(sizes[s_]))
+            for size, ks in sizes.items():
+                if size != common:
+                    for k in ks:
+                        bad[k] = (f"image is {size[0]}x{size[1]} px, the others "
+                                  f"{common[0]}x{common[1]}")
+        if bad:
+            first = min(bad)
+            shown = "; ".join(f"sample {k}: {bad[k]}" for k in sorted(bad)[:3])
+            raise BrokenDatasetError(
+                f"{self.path}: {len(bad)} of {n} stored sample(s) are broken ({shown}"
+                f"{'; …' if len(bad) > 3 else ''}); samples 0-{first - 1} are intact. Nothing "
+                "was appended. " + _REPAIR_HINT, self.path, first, sorted(bad))
         return n
 
     def stored_rows(self) -> list[dict]:
@@ -362,17 +463,38 @@ class DatasetWriter:
         if self._csv is None:
             raise RuntimeError("DatasetWriter.open() must be called first")
         name = f"images/{index:06d}.png"
-        ok, buf = cv2.imencode(".png", image)
-        if not ok:
-            raise DatasetError(f"{self.path / name}: PNG encoding failed")
-        _atomic_write(self.path / name, buf.tobytes())
         missing = [c for c in self.columns[2:] if c not in values]
         if missing:
             raise ValueError(f"sample {index}: missing value(s) for column(s) {missing}")
+        ok, buf = cv2.imencode(".png", image)
+        if not ok:
+            raise DatasetError(f"{self.path / name}: PNG encoding failed")
         line = ",".join([str(index), name] + [_fmt(values[c]) for c in self.columns[2:]]) + "\n"
-        self._csv.write(line)
-        self._csv.flush()
-        os.fsync(self._csv.fileno())
+        try:
+            _atomic_write(self.path / name, buf.tobytes())
+        except StorageError as exc:
+            raise self._storage_failure(index, exc) from None
+        start = self._csv.tell()
+        try:
+            self._csv.write(line)
+            self._csv.flush()
+            os.fsync(self._csv.fileno())
+        except OSError as exc:
+            # undo this sample: cut its partial row, remove its image; the folder still loads
+            try:
+                self._csv.close()
+                with open(self.path / "forces.csv", "r+b") as fh:
+                    fh.truncate(start)
+                (self.path / name).unlink(missing_ok=True)
+            except OSError:
+                pass
+            self._csv = open(self.path / "forces.csv", "a", encoding="utf-8", newline="")
+            raise self._storage_failure(index, storage_error(exc, "writing forces.csv")) from None
+
+    def _storage_failure(self, index: int, exc: StorageError) -> StorageError:
+        return StorageError(exc.errno or 0, f"{exc.strerror} while storing sample {index}; "
+                            f"{self.path} holds {index} complete sample(s) and loads: fix the "
+                            "cause, then resume (resume=True, --resume)", exc.filename)
 
     def update_meta(self, **fields: Any) -> None:
         """Atomically add fields to ``meta.json`` (e.g. the tare offsets at the start)."""
@@ -385,6 +507,22 @@ class DatasetWriter:
             self._csv = None
 
 
+def _backend_of(meta: dict) -> str | None:
+    ident = meta.get("identity")
+    return meta.get("backend") or (ident.get("backend") if isinstance(ident, dict) else None)
+
+
+def _describe(identity: Any) -> str:
+    """One line naming a stored or requested acquisition configuration."""
+    if not isinstance(identity, dict):
+        return repr(identity) if identity is not None else "no configuration recorded"
+    plan = identity.get("plan") or {}
+    cycles = plan.get("cycles")
+    return (f"{plan.get('n_samples', '?')} samples x {plan.get('microsteps_per_sample', '?')} "
+            f"micro-steps{f', {cycles} cycle(s)' if cycles else ''}, seed "
+            f"{identity.get('seed', '?')}, backend {identity.get('backend', '?')}")
+
+
 def _diff(a: Any, b: Any, prefix: str = "") -> str:
     """Name the first differing fields of two nested dicts."""
     if isinstance(a, dict) and isinstance(b, dict):
@@ -394,3 +532,177 @@ def _diff(a: Any, b: Any, prefix: str = "") -> str:
                 out.append(_diff(a.get(k), b.get(k), f"{prefix}{k}."))
         return "; ".join(out[:3]) or "identical"
     return f"{prefix.rstrip('.')}: stored {a!r} vs requested {b!r}"
+
+
+_REPAIR_HINT = ("Keep every good sample with `python -m cflab repair <folder>` (repair_dataset), "
+                "or keep the intact prefix and continue with `python -m cflab acquire ... "
+                "--resume --truncate-to-valid`; both move the rest aside, nothing is deleted")
+
+
+def _read_rows(csv_path: Path) -> list[list[str]]:
+    with open(csv_path, encoding="utf-8", newline="") as fh:
+        return list(csv.reader(fh))[1:]
+
+
+def _row_problem(k: int, row: list[str], columns: list[str], text_cols: set) -> str:
+    """Why row ``k`` (a writer's row) is not a complete sample ("" when it is)."""
+    if len(row) != len(columns):
+        return f"row has {len(row)} fields, not {len(columns)}"
+    if row[0] != str(k):
+        return f"row holds index {row[0]!r}, not {k}"
+    if row[1] != f"images/{k:06d}.png":
+        return f"image path {row[1]!r} is not images/{k:06d}.png"
+    for c, v in zip(columns[2:], row[2:]):
+        if c in text_cols:
+            continue
+        try:
+            ok = math.isfinite(float(v))
+        except ValueError:
+            ok = False
+        if not ok:
+            return f"{c} = {v!r} is not a finite number"
+    return ""
+
+
+@dataclass
+class RepairResult:
+    """What :func:`repair_dataset` did.
+
+    Attributes
+    ----------
+    path : Path
+    kept : int
+        Samples in the repaired set (indices 0 … kept − 1).
+    dropped : list of int
+        Original indices of the samples moved aside.
+    moved_to : Path or None
+        Folder holding the moved files and the original ``forces.csv`` (None: nothing to do).
+    mode : str
+    """
+
+    path: Path
+    kept: int
+    dropped: list = field(default_factory=list)
+    moved_to: Path | None = None
+    mode: str = "all"
+
+
+def repair_dataset(path: str | Path, *, keep: str = "all", full: bool = True) -> RepairResult:
+    """Make a broken data-set folder load again, keeping every good sample.
+
+    Parameters
+    ----------
+    path : path
+        The folder.
+    keep : {"all", "prefix"}
+        ``"all"``: every good sample, renumbered 0, 1, … (images renamed to match when they
+        follow the writer's ``images/NNNNNN.png`` names); the set loads, but an acquisition
+        with a gap no longer follows its plan and cannot be resumed. ``"prefix"``: the samples
+        before the first broken one; the acquisition can then be resumed.
+    full : bool
+        Decode every image (otherwise PNG headers only).
+
+    Broken samples' files, images no row lists and the original ``forces.csv`` are moved to
+    ``<path>/rejected/<UTC time>/``; nothing is deleted. ``meta.json`` records the repair.
+
+    Returns
+    -------
+    RepairResult
+    """
+    if keep not in ("all", "prefix"):
+        raise ValueError(f"keep must be 'all' or 'prefix', got {keep!r}")
+    path = Path(path)
+    csv_path = path / "forces.csv"
+    if not csv_path.is_file():
+        raise DatasetError(f"{csv_path}: missing (not a data-set folder)")
+    raw = csv_path.read_bytes()
+    text = raw.decode("utf-8", errors="replace")
+    lines = text.splitlines(keepends=True)
+    if not lines:
+        raise DatasetError(f"{csv_path}: empty")
+    header = next(csv.reader([lines[0]]))
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise DatasetError(f"{csv_path}: missing column(s) {missing}; cannot repair")
+    body = [ln for ln in lines[1:] if ln.strip()]  # a cut last line is judged like any row
+    rows = list(csv.reader(io.StringIO("".join(body))))
+    writer_layout = all(len(r) > 1 and _WRITER_IMAGE.match(r[1]) for r in rows)
+    i_img = header.index("image")
+    numeric = [c for c in header if c in _FORCE_COLUMNS or c in ("stage_m", "stage_steps", "t_s")]
+    good: list[int] = []
+    bad: list[int] = []
+    sizes: dict[tuple[int, int], list[int]] = {}
+    for k, row in enumerate(rows):
+        ok = len(row) == len(header) and row[0].strip().lstrip("-").isdigit()
+        if ok:
+            vals = dict(zip(header, row))
+            for c in numeric:
+                try:
+                    ok = ok and math.isfinite(float(vals[c]))
+                except ValueError:
+                    ok = False
+        if ok:
+            size = _image_size(path / row[i_img], full=full)
+            ok = size is not None
+            if ok:
+                sizes.setdefault(size, []).append(k)
+        (good if ok else bad).append(k)
+    if len(sizes) > 1:
+        common = max(sizes, key=lambda s_: len(sizes[s_]))
+        odd = {k for s_, ks in sizes.items() if s_ != common for k in ks}
+        good = [k for k in good if k not in odd]
+        bad = sorted(set(bad) | odd)
+    if keep == "prefix" and bad:
+        good = [k for k in good if k < bad[0]]
+        bad = [k for k in range(len(rows)) if k not in set(good)]
+    listed = {rows[k][i_img] for k in range(len(rows)) if len(rows[k]) > i_img}
+    stray = [f for f in (path / "images").iterdir() if f.is_file()
+             and f"images/{f.name}" not in listed] if (path / "images").is_dir() else []
+    if not bad and not stray and raw.endswith(b"\n") and \
+            [r[0] for r in rows] == [str(k) for k in range(len(rows))]:
+        return RepairResult(path, len(rows), [], None, keep)
+    when = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    dest = path / "rejected" / when
+    (dest / "images").mkdir(parents=True, exist_ok=True)
+    try:
+        shutil.copy2(csv_path, dest / "forces.csv")
+        for k in bad:
+            if len(rows[k]) > i_img and rows[k][i_img] and (path / rows[k][i_img]).is_file():
+                src = path / rows[k][i_img]
+                os.replace(src, dest / "images" / f"row{k:06d}_{src.name}")
+        for f in stray:
+            os.replace(f, dest / "images" / f.name)
+        out_rows = []
+        for new, k in enumerate(good):
+            row = list(rows[k])
+            row[0] = str(new)
+            if writer_layout and row[i_img] != f"images/{new:06d}.png":
+                os.replace(path / row[i_img], path / f"images/{new:06d}.png")
+                row[i_img] = f"images/{new:06d}.png"
+            out_rows.append(row)
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(header)
+        w.writerows(out_rows)
+        _atomic_write(csv_path, buf.getvalue().encode("utf-8"))
+        meta_path = path / "meta.json"
+        if meta_path.is_file():
+            try:
+                meta = json.loads(meta_path.read_text(encoding="utf-8"))
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                meta = None
+            if isinstance(meta, dict):
+                dropped_idx = [rows[k][0] if rows[k] else f"row {k}" for k in bad]
+                meta.setdefault("repairs", []).append(
+                    {"when": when, "mode": keep, "kept": len(good), "dropped": dropped_idx,
+                     "moved_to": str(dest.relative_to(path)), "cflab_version": __version__})
+                _atomic_write(meta_path, (json.dumps(meta, indent=2) + "\n").encode())
+    except OSError as exc:
+        raise storage_error(exc, f"repairing {path} (the original forces.csv is in {dest})") \
+            from None
+    log.warning("%s: kept %d sample(s), moved %d broken one(s) and %d stray file(s) to %s", path,
+                len(good), len(bad), len(stray), dest)
+    if good:
+        load_dataset(path, verify="full" if full else "header")  # the repaired set loads
+    return RepairResult(path, len(good), [int(rows[k][0]) if rows[k] and rows[k][0].isdigit()
+                                          else k for k in bad], dest, keep)

@@ -72,15 +72,32 @@ def test_refuses_different_configuration(reference, tmp_path):
 
 
 def test_travel_limit_stops_acquisition_cleanly(tmp_path):
-    """A plan that runs past the stage's limit fails with the limit error; what was stored loads."""
+    """A plan that runs past the stage's limit is refused before the first move (issue 21:
+    it used to fail only after the samples within the travel), and nothing is created; a move
+    the stage refuses during the run still leaves what was stored loadable."""
     from cflab.config import RigConfig
     from cflab.devices import TravelLimitError
     from cflab.sim.twin import open_twin_rig
 
     rig = open_twin_rig(RigConfig(stage=StageConfig(max_m=10 * StageConfig().step_m)))
-    with pytest.raises(TravelLimitError, match="outside the travel limits"):
+    with pytest.raises(TravelLimitError, match="leaves the stage travel at sample 3"):
         acquire(rig, tmp_path / "lim", AcquisitionPlan(n_samples=5), progress=False)
-    assert len(load_dataset(tmp_path / "lim")) == 3  # 9 steps stored; the 4th move was refused
+    assert rig.stage.position_steps == 0 and not (tmp_path / "lim").exists()
+    rig = open_twin_rig(RigConfig(stage=StageConfig(max_m=10 * StageConfig().step_m)))
+    real_move = rig.stage.move_steps
+    calls = []
+
+    def move(n):  # the stage refuses the 4th move itself (e.g. a limit switch)
+        calls.append(n)
+        if len(calls) == 4:
+            raise TravelLimitError("outside the travel limits (limit switch)")
+        real_move(n)
+
+    rig.stage.move_steps = move
+    with pytest.raises(TravelLimitError, match="outside the travel limits"):
+        acquire(rig, tmp_path / "lim2", AcquisitionPlan(n_samples=5, microsteps_per_sample=2),
+                progress=False)
+    assert len(load_dataset(tmp_path / "lim2")) == 3
 
 
 def _cli(out, *extra):
