@@ -8,7 +8,9 @@
   acquiring that data set on the twin first if it is missing (quick: the
   :data:`~cflab.acquisition.QUICK_ESTIMATOR_PLAN`).
 
-Lets every notebook rerun on its own.
+Lets every notebook rerun on its own. Nothing here deletes data: a folder that holds a data set
+of another configuration is an error naming both configurations (pass ``overwrite=True`` to
+replace it), and quick runs use their own folders (:func:`run_data_dir`).
 """
 
 from __future__ import annotations
@@ -22,31 +24,56 @@ from cflab.models.estimator import ForceEstimator
 from cflab.models.workflow import train_estimator
 from cflab.rigs import open_rig
 
-__all__ = ["ensure_dataset", "load_or_train_estimator"]
+__all__ = ["ensure_dataset", "load_or_train_estimator", "run_data_dir", "QUICK_SUBDIR"]
 
 log = logging.getLogger(__name__)
+
+#: Sub-folder of the data folder that the notebooks' quick mode uses.
+QUICK_SUBDIR = "quick"
+
+
+def run_data_dir(data_dir: str | Path, quick: bool) -> str:
+    """The data folder of a notebook run: ``data_dir`` itself, or ``data_dir/quick`` in quick
+    mode, so a quick run (the tests, a first look) never touches the full-mode data sets,
+    estimator or calibration.
+
+    >>> run_data_dir("../data", quick=True)
+    '../data/quick'
+    """
+    return str(Path(data_dir) / QUICK_SUBDIR) if quick else str(data_dir)
 
 
 def ensure_dataset(path: str | Path, n_samples: int = 2000, *, seed: int = 0,
                    backend: str = "twin", rig_file: str | Path | None = None,
                    travel_microsteps: int = FULL_TRAVEL_MICROSTEPS, cycles: int = 0,
-                   progress: bool = False):
+                   progress: bool = False, overwrite: bool = False):
     """Load the data set at ``path``, acquiring or completing it first when needed.
 
     The plan spreads ``travel_microsteps`` over ``n_samples`` (3 per sample for the thesis's
-    2000), so a quick run covers the same deflection range with fewer samples. A folder
-    holding a different configuration (other size, seed or rig) is replaced. Lets every
+    2000), so a quick run covers the same deflection range with fewer samples. Lets every
     notebook rerun on its own.
+
+    Parameters
+    ----------
+    overwrite : bool
+        Only with ``True`` is a folder holding a data set of another configuration (other
+        size, seed, rig or backend) deleted and acquired anew; otherwise that is an error.
 
     Returns
     -------
     cflab.dataset.Dataset
+
+    Raises
+    ------
+    DatasetError
+        The folder holds a data set of another configuration (the message names both), or is
+        broken (:class:`~cflab.exceptions.BrokenDatasetError`).
     """
     plan = AcquisitionPlan(n_samples=n_samples,
                            microsteps_per_sample=max(1, travel_microsteps // n_samples),
                            cycles=cycles)
     with open_rig(rig_file, backend=backend, seed=seed) as rig:
-        acquire(rig, path, plan, seed=seed, resume=True, overwrite=True, progress=progress)
+        acquire(rig, path, plan, seed=seed, resume=True, overwrite=overwrite, progress=progress)
     return load_dataset(path)
 
 
