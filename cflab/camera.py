@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cflab._validation import FINITE, POSITIVE, Integer, Validated, Vector, check
+from cflab._validation import FINITE, Integer, Real, Validated, Vector, check
 
 __all__ = [
     "CameraModel",
@@ -99,8 +99,9 @@ class CameraModel(Validated):
     height_px: int = 480
 
     _prefix = "camera"
-    _constraints = {"fx_px": POSITIVE, "fy_px": POSITIVE, "width_px": Integer(1),
-                    "height_px": Integer(1), "cx_px": FINITE, "cy_px": FINITE,
+    _constraints = {"fx_px": Real(0.0, 1e6, lo_open=True), "fy_px": Real(0.0, 1e6, lo_open=True),
+                    "width_px": Integer(1, 100_000), "height_px": Integer(1, 100_000),
+                    "cx_px": FINITE, "cy_px": FINITE,
                     "dist": Vector(5, what="must be 5 finite numbers (k1, k2, p1, p2, k3)")}
 
     def _check_relations(self) -> None:
@@ -236,7 +237,8 @@ class CameraModel(Validated):
         xy = _as_points(xy, 2, "xy")
         if distort:
             xy = self.distort_normalized(xy)
-        return np.stack([self.fx_px * xy[:, 0] + self.cx_px, self.fy_px * xy[:, 1] + self.cy_px], axis=-1)
+        return np.stack([self.fx_px * xy[:, 0] + self.cx_px, self.fy_px * xy[:, 1] + self.cy_px],
+                        axis=-1)
 
     def pixels_to_normalized(self, uv_px: np.ndarray) -> np.ndarray:
         """Ideal normalized coordinates of the rays through (distorted) pixel positions.
@@ -252,7 +254,8 @@ class CameraModel(Validated):
             Undistorted normalized coordinates.
         """
         uv = _as_points(uv_px, 2, "uv_px")
-        xd = np.stack([(uv[:, 0] - self.cx_px) / self.fx_px, (uv[:, 1] - self.cy_px) / self.fy_px], axis=-1)
+        xd = np.stack([(uv[:, 0] - self.cx_px) / self.fx_px,
+                       (uv[:, 1] - self.cy_px) / self.fy_px], axis=-1)
         return self.undistort_normalized(xd)
 
     def project(self, points_cam_m: np.ndarray) -> np.ndarray:

@@ -12,11 +12,11 @@ from dataclasses import dataclass, field
 
 from cflab._validation import (
     FINITE,
-    POSITIVE,
     Flag,
     InstanceOf,
     Integer,
     OneOf,
+    Real,
     Text,
     Validated,
     Vector,
@@ -65,11 +65,11 @@ class SerialPortConfig(Validated):
     _prefix = "hardware.serial"
     _constraints = {
         "port": Text(),
-        "baudrate": Integer(1),
-        "timeout_s": POSITIVE,
+        "baudrate": Integer(1, 10_000_000),
+        "timeout_s": Real(0.0, 3600.0, lo_open=True),
         "retries": Integer(0, 20),
         "watchdog_ms": Integer(*WATCHDOG_RANGE_MS),
-        "connect_timeout_s": POSITIVE,
+        "connect_timeout_s": Real(0.0, 3600.0, lo_open=True),
         "home_on_open": Flag(),
         "keepalive": Flag(),
     }
@@ -130,8 +130,8 @@ class HeartbeatDriveConfig(Validated):
 
     _prefix = "hardware.heartbeat"
     _constraints = {
-        "microsteps_per_rev": Integer(1),
-        "lead_m": POSITIVE,
+        "microsteps_per_rev": Integer(1, 1_000_000),
+        "lead_m": Real(0.0, 1.0, lo_open=True),
     }
 
     microsteps_per_rev: int = 1600
@@ -191,12 +191,12 @@ class DaqConfig(Validated):
         "device": Text(),
         "channels": Vector(6, Text(), what="must name 6 analog inputs (one per gauge)"),
         "terminal": OneOf(*DAQ_TERMINALS),
-        "min_V": FINITE,
-        "max_V": FINITE,
-        "rate_hz": POSITIVE,
+        "min_V": Real(-100.0, 100.0),
+        "max_V": Real(-100.0, 100.0),
+        "rate_hz": Real(0.0, 1e7, lo_open=True),
         "samples_per_read": Integer(1, 100000),
         "timing": OneOf(*DAQ_TIMINGS),
-        "timeout_s": POSITIVE,
+        "timeout_s": Real(0.0, 3600.0, lo_open=True),
         "tare_reads": Integer(1, 10000),
         "force_signs": Vector(3),
         "driver": OneOf(*DAQ_DRIVERS),
@@ -253,16 +253,16 @@ class CameraDeviceConfig(Validated):
 
     _prefix = "hardware.camera"
     _constraints = {
-        "index": Integer(0),
+        "index": Integer(0, 1000),
         "path": Text(empty=True),
-        "width_px": Integer(1),
-        "height_px": Integer(1),
+        "width_px": Integer(1, 100_000),
+        "height_px": Integer(1, 100_000),
         "auto_exposure": Flag(),
         "exposure": FINITE,
         "calibration_file": Text(empty=True),
         "grey": Flag(),
         "loop": Flag(),
-        "open_timeout_s": POSITIVE,
+        "open_timeout_s": Real(0.0, 3600.0, lo_open=True),
     }
 
     index: int = 0
@@ -297,8 +297,8 @@ class ServoConfig(Validated):
     _prefix = "servo"
     _constraints = {
         "id": Integer(0, 252),
-        "min_rad": FINITE,
-        "max_rad": FINITE,
+        "min_rad": Real(-100.0, 100.0),
+        "max_rad": Real(-100.0, 100.0),
         "zero_ticks": Integer(0, XL430_TICKS_PER_REV - 1),
     }
 

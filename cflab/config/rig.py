@@ -15,8 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from cflab._validation import (
-    NONNEG,
-    POSITIVE,
     InstanceOf,
     Integer,
     OneOf,
@@ -64,9 +62,9 @@ class CameraConfig(Validated):
     _prefix = "camera"
     _constraints = {
         "intrinsics": InstanceOf(CameraModel),
-        "distance_m": POSITIVE,
+        "distance_m": Real(0.0, 100.0, lo_open=True),
         "base_px": Vector(2, what="must be (x, y)"),
-        "noise_std": NONNEG,
+        "noise_std": Real(0.0, 255.0),
     }
 
     intrinsics: CameraModel = field(default_factory=CameraModel.thesis_c920)
@@ -166,9 +164,9 @@ class StageConfig(Validated):
 
     _prefix = "stage"
     _constraints = {
-        "microsteps_per_rev": Integer(1),
+        "microsteps_per_rev": Integer(1, 1_000_000),
         "lead_m": Real(0.0, 1.0, lo_open=True),
-        "microsteps_per_sample": Integer(1),
+        "microsteps_per_sample": Integer(1, 1_000_000),
         "min_m": Real(-10.0, 10.0),
         "max_m": Real(-10.0, 10.0),
         "step_rate_hz": Real(0.0, 1e6, lo_open=True),
@@ -217,11 +215,11 @@ class SensorConfig(Validated):
     _prefix = "sensor"
     _constraints = {
         "adc_bits": Integer(8, 24),
-        "adc_range_V": POSITIVE,
-        "gauge_noise_V": NONNEG,
-        "drift_V": NONNEG,
-        "drift_period_s": POSITIVE,
-        "samples_per_read": Integer(1),
+        "adc_range_V": Real(0.0, 100.0, lo_open=True),
+        "gauge_noise_V": Real(0.0, 100.0),
+        "drift_V": Real(0.0, 100.0),
+        "drift_period_s": Real(0.0, 1e9, lo_open=True),
+        "samples_per_read": Integer(1, 1_000_000),
     }
 
     adc_bits: int = 16

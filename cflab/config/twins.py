@@ -8,7 +8,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from cflab._validation import FINITE, NONNEG, POSITIVE, Flag, Integer, Optional, Validated, check
+from cflab._validation import (
+    FINITE,
+    NONNEG,
+    POSITIVE,
+    Flag,
+    Integer,
+    Optional,
+    Real,
+    Validated,
+    check,
+)
 
 __all__ = ["ManipulatorConfig", "AdaptiveImagingConfig", "WAVEFORMS"]
 
@@ -56,11 +66,13 @@ class ManipulatorConfig(Validated):
 
     _prefix = "manipulator"
     _constraints = {
-        **{n: POSITIVE for n in ("no_load_rpm", "lead_m", "motor_time_constant_s", "camera_fps",
-                                 "physics_dt_s", "watchdog_s")},
-        "initial_gap_m": NONNEG, "command_latency_s": NONNEG,
-        "dead_band_pwm": Integer(0, 254), "frame_latency_frames": Integer(0),
-        "travel_min_m": FINITE, "travel_max_m": FINITE,
+        "no_load_rpm": Real(0.0, 1e5, lo_open=True), "lead_m": Real(0.0, 1.0, lo_open=True),
+        "motor_time_constant_s": Real(0.0, 100.0, lo_open=True),
+        "camera_fps": Real(0.0, 1e4, lo_open=True), "physics_dt_s": Real(0.0, 1.0, lo_open=True),
+        "watchdog_s": Real(0.0, 100.0, lo_open=True),
+        "initial_gap_m": Real(0.0, 1.0), "command_latency_s": Real(0.0, 100.0),
+        "dead_band_pwm": Integer(0, 254), "frame_latency_frames": Integer(0, 1000),
+        "travel_min_m": Real(-10.0, 10.0), "travel_max_m": Real(-10.0, 10.0),
         "surface_stiffness_N_per_m": Optional(POSITIVE), "render": Flag(),
     }
 
@@ -104,7 +116,8 @@ class AdaptiveImagingConfig(Validated):
     Parameters
     ----------
     roll_speed_rad_per_s, knob_speed_rad_per_s : float
-        Servo profile speeds (Dynamixel XL430-W250: up to ≈ 6 rad/s no-load; the handle is rolled slowly, 0.25 rad/s assumed; knob 1 rad/s).
+        Servo profile speeds (Dynamixel XL430-W250: up to ≈ 6 rad/s no-load; the handle is
+        rolled slowly, 0.25 rad/s assumed; knob 1 rad/s).
     knob_tip_angle_per_rad : float
         Pre-bend tip angle of the unloaded distal shaft per knob-servo radian (assumed 1).
     em_position_noise_m, em_rotation_noise_rad : float
