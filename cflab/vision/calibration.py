@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +39,7 @@ import numpy as np
 
 from cflab._validation import as_grey
 from cflab.camera import CameraModel
-from cflab.exceptions import CalibrationError
+from cflab.exceptions import CalibrationError, CflabWarning
 
 __all__ = [
     "CalibrationError",
@@ -482,12 +483,44 @@ class CameraCalibration:
 
 def _calibrate(obj: np.ndarray, pts: list[np.ndarray], size: tuple[int, int], flags: int):
     criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-    out = cv2.calibrateCameraExtended([obj] * len(pts),
-                                      [p.astype(np.float32).reshape(-1, 1, 2) for p in pts],
-                                      size, None, None, flags=flags, criteria=criteria)
+    try:
+        out = cv2.calibrateCameraExtended([obj] * len(pts),
+                                          [p.astype(np.float32).reshape(-1, 1, 2) for p in pts],
+                                          size, None, None, flags=flags, criteria=criteria)
+    except cv2.error as exc:
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else repr(exc)
+        raise CalibrationError(f"OpenCV calibrateCamera failed on {len(pts)} view(s) "
+                               f"(flags={flags}): {msg}") from None
     rms, k, d, rvecs, tvecs, _, _, per_view = out
     return (float(rms), k, np.asarray(d).reshape(-1)[:5], rvecs, tvecs,
             np.asarray(per_view).reshape(-1))
+
+
+#: ``calibrateCamera`` flags :func:`calibrate_chessboard` accepts: those that keep the
+#: 5-coefficient Brown–Conrady model of :class:`~cflab.camera.CameraModel` and need no
+#: initial guess (``CALIB_RATIONAL_MODEL`` and the like would be silently truncated).
+CALIBRATION_FLAGS = {name: getattr(cv2, name) for name in (
+    "CALIB_FIX_ASPECT_RATIO", "CALIB_FIX_PRINCIPAL_POINT", "CALIB_ZERO_TANGENT_DIST",
+    "CALIB_FIX_K1", "CALIB_FIX_K2", "CALIB_FIX_K3", "CALIB_FIX_TANGENT_DIST", "CALIB_USE_LU",
+    "CALIB_USE_QR") if hasattr(cv2, name)}
+#: Two views whose corners all agree within this many pixels are the same view.
+DUPLICATE_VIEW_PX = 1e-3
+
+
+def _check_flags(flags) -> int:
+    if isinstance(flags, bool) or not isinstance(flags, (int, np.integer)) or flags < 0:
+        raise CalibrationError(f"flags must be an integer >= 0 made of "
+                               f"{sorted(CALIBRATION_FLAGS)}, got {flags!r}")
+    allowed = 0
+    for v in CALIBRATION_FLAGS.values():
+        allowed |= v
+    extra = int(flags) & ~allowed
+    if extra:
+        names = [n for n in dir(cv2) if n.startswith("CALIB_") and not n.startswith("CALIB_CB_")
+                 and isinstance(getattr(cv2, n), int) and getattr(cv2, n) & extra]
+        raise CalibrationError(f"flags={flags}: bit(s) {extra:#x} ({', '.join(names) or '?'}) "
+                               f"are not supported; allowed: {sorted(CALIBRATION_FLAGS)}")
+    return int(flags)
 
 
 def calibrate_chessboard(images: Sequence[str | Path | np.ndarray],
@@ -519,7 +552,8 @@ def calibrate_chessboard(images: Sequence[str | Path | np.ndarray],
     outlier_factor, outlier_min_px : float
         A view is an outlier if its RMS > ``outlier_factor`` × median and > ``outlier_min_px`` px.
     flags : int
-        Extra ``cv2.CALIB_*`` flags for ``calibrateCamera``.
+        Extra ``cv2.CALIB_*`` flags for ``calibrateCamera`` (those of
+        :data:`CALIBRATION_FLAGS`; others raise :class:`CalibrationError`).
 
     Returns
     -------
@@ -528,8 +562,10 @@ def calibrate_chessboard(images: Sequence[str | Path | np.ndarray],
     Raises
     ------
     CalibrationError
-        Unreadable files, mixed sizes, or fewer than ``min_views`` views with the pattern
-        (the message lists the files and why each was rejected).
+        Unreadable files, mixed sizes, unsupported ``flags``, OpenCV refusing the views, or
+        fewer than ``min_views`` distinct views with the pattern (the message lists the files
+        and why each was rejected). A view whose corners repeat an earlier view's (the same
+        image passed twice) is dropped with a warning and listed in ``rejected_views``.
 
     Examples
     --------
@@ -550,6 +586,7 @@ def calibrate_chessboard(images: Sequence[str | Path | np.ndarray],
         raise ValueError(f"pattern_size must be two integers >= 2, got {pattern_size!r}")
     if min_views < 2:
         raise ValueError(f"min_views must be >= 2, got {min_views!r}")
+    flags = _check_flags(flags)
     greys, names = load_images(images)
     size = (greys[0].shape[1], greys[0].shape[0])
     nx, ny = ps
@@ -560,7 +597,14 @@ def calibrate_chessboard(images: Sequence[str | Path | np.ndarray],
     for g, n in zip(greys, names):
         det = detect_chessboard(g, ps, window_factor=window_factor,
                                 fixed_half_window_px=fixed_half_window_px)
-        if det.found:
+        dup = next((u for u, q in zip(used_names, used_pts) if det.found
+                    and np.max(np.abs(q - det.corners_px)) <= DUPLICATE_VIEW_PX), None)
+        if dup is not None:
+            rejected.append((n, f"duplicate of {dup} (identical corners)"))
+            logger.warning("%s: the same view as %s (identical corners); dropped", n, dup)
+            warnings.warn(CflabWarning(f"calibrate_chessboard: {n} is the same view as {dup} "
+                                       "(identical corners); dropped"), stacklevel=2)
+        elif det.found:
             used_names.append(n)
             used_pts.append(det.corners_px)
             logger.debug("%s: %d corners, subpix half-window %d px", n, len(det.corners_px),
@@ -578,7 +622,7 @@ def calibrate_chessboard(images: Sequence[str | Path | np.ndarray],
     if not used_names:
         raise too_few(f"no {nx}x{ny} chessboard found in any of {len(names)} image(s)")
     if len(used_names) < min_views:
-        raise too_few("too few views for calibration")
+        raise too_few("too few views for calibration (duplicates count once)")
 
     rms, k, d, rvecs, tvecs, per_view = _calibrate(obj, used_pts, size, flags)
     logger.info("calibration on %d views: RMS %.4f px", len(used_names), rms)
