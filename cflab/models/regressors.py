@@ -17,6 +17,7 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.svm import LinearSVR
 from sklearn.utils.validation import check_is_fitted
 
+from cflab._validation import Integer, Optional, Real, check_value
 from cflab.models._keras import keras as _keras
 from cflab.models.configs import ModelConfig
 from cflab.models.numpy_net import NumpyNet
@@ -110,6 +111,13 @@ class DenseForceRegressor(RegressorMixin, BaseEstimator):
             raise ValueError(f"expected X (n, d) and y (n, 2), got {X.shape} and {y.shape}")
         if self.loss not in ("mae", "mse"):
             raise ValueError(f"loss must be 'mae' or 'mse', got {self.loss!r}")
+        check_value(Integer(1), "epochs", self.epochs)
+        check_value(Integer(1), "batch_size", self.batch_size)
+        check_value(Integer(0), "patience", self.patience)
+        check_value(Real(0.0, 10.0, lo_open=True), "learning_rate", self.learning_rate)
+        if len(X) < 1 or not np.all(np.isfinite(X)) or not np.all(np.isfinite(y)):
+            raise ValueError(f"training data must be non-empty and finite, got {X.shape} "
+                             "with NaN/inf" if len(X) else "no training samples")
         keras.utils.set_random_seed(int(self.random_state))
         model = build_network(X.shape[1], tuple(self.layers), batch_norm=self.batch_norm,
                               dropout=self.dropout, dropout_reading=self.dropout_reading)
@@ -149,7 +157,9 @@ class DenseForceRegressor(RegressorMixin, BaseEstimator):
 
 def make_model(config: ModelConfig, *, random_state: int = 0, epochs: int | None = None,
                dropout_reading: str = "keep"):
-    """The estimator (without scaler) for a :class:`ModelConfig`."""
+    """The estimator (without scaler) for a :class:`ModelConfig`; ``epochs`` (>= 1) overrides
+    the configuration's."""
+    check_value(Optional(Integer(1)), "epochs", epochs)
     if config.method == "SVR":
         # The features of a 1-D family of shapes are nearly collinear, so liblinear's dual
         # solver needs many passes: at 20 000 iterations it stops unconverged on all three

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.exceptions import ConvergenceWarning
 
+from cflab.exceptions import SmallTrainingSetWarning
 from cflab.models.configs import TABLE_3_1, ModelConfig
 from cflab.models.metrics import force_metrics
 from cflab.models.regressors import make_scaled_model
@@ -29,6 +30,9 @@ from cflab.models.splits import Split
 __all__ = ["TrainedModel", "train_config", "Table31Result", "run_table_3_1", "table_3_1_findings"]
 
 log = logging.getLogger(__name__)
+
+#: Fewer training samples than this (or than the features) warn (SmallTrainingSetWarning).
+MIN_TRAIN_SAMPLES = 30
 
 
 @dataclass
@@ -78,9 +82,17 @@ def train_config(config: ModelConfig, X: np.ndarray, y_N: np.ndarray, split: Spl
     y_N = np.asarray(y_N, float)
     t0 = time.perf_counter()
     pipe = make_scaled_model(config, random_state=random_state, epochs=epochs,
-                         dropout_reading=dropout_reading)
+                             dropout_reading=dropout_reading)
     tr, va, te = split.train, split.val, split.test
     notes = []
+    need = max(MIN_TRAIN_SAMPLES, X.shape[1])
+    if len(tr) < need:
+        msg = (f"{config.name}: {len(tr)} training samples for {X.shape[1]} features — too few "
+               f"for the network (at least {need}: no fewer than the features, nor than "
+               f"{MIN_TRAIN_SAMPLES}); expect a meaningless fit and test metrics")
+        warnings.warn(SmallTrainingSetWarning(msg), stacklevel=2)
+        log.warning("%s", msg)
+        notes.append(f"only {len(tr)} training samples for {X.shape[1]} features")
     if config.method == "SVR":
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ConvergenceWarning)
