@@ -35,8 +35,10 @@ def storage_error(exc: OSError, what: str, path: str | Path | None = None) -> St
     if isinstance(exc, StorageError):
         return exc
     path = path if path is not None else exc.filename
+    if exc.errno is None:  # an OSError raised with a message only
+        return StorageError(0, f"{what}: {exc}", str(path) if path is not None else None)
     cause = _HINTS.get(exc.errno, exc.strerror or type(exc).__name__)
-    return StorageError(exc.errno or 0, f"{what}: {cause} ({exc.strerror or exc})",
+    return StorageError(exc.errno, f"{what}: {cause} ({exc.strerror or exc})",
                         str(path) if path is not None else None)
 
 

@@ -5,21 +5,48 @@ Commands
 acquire     run the acquisition protocol (twin or bench) into a data-set folder
 train       train a force model on a data-set folder, save a ForceEstimator folder
 evaluate    evaluate a saved ForceEstimator on every sample of a data-set folder
+repair      make a broken data-set folder load again, keeping every good sample
 reproduce   execute every notebook in order (headless) and write figures/REPORT.md
 report      rebuild figures/REPORT.md from the fragments the notebooks wrote
 version     print the cflab version
+
+Errors (a refused value, a broken folder, a full or read-only disk, a lost device) end with one
+line on stderr naming the cause and exit code 2; Ctrl-C ends with one line saying how to go on
+(exit code 130). ``-v`` adds the traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
+import shlex
 import sys
 from pathlib import Path
 
 from cflab import __version__
 
 log = logging.getLogger("cflab")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {v}")
+    return v
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {v}")
+    return v
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -43,14 +70,28 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_acquire(args: argparse.Namespace) -> int:
+    from cflab._io import check_writable_dir
     from cflab.acquisition import AcquisitionPlan, acquire
     from cflab.rigs import open_rig
 
     backend = {"sim": "twin"}.get(args.backend, args.backend)
     plan = AcquisitionPlan(n_samples=args.n_samples, microsteps_per_sample=args.microsteps,
                            cycles=args.cycles)
+    check_writable_dir(args.out, "data-set folder")
+    resume = args.resume
+    if args.truncate_to_valid:
+        resume = True
+        if (Path(args.out) / "forces.csv").is_file():
+            from cflab.dataset import repair_dataset
+
+            rep = repair_dataset(args.out, keep="prefix")
+            if rep.moved_to is not None:
+                sys.stdout.write(f"kept samples 0-{rep.kept - 1} of {args.out}; moved "
+                                 f"{len(rep.dropped)} later or broken one(s) to {rep.moved_to}\n")
+    _INTERRUPT_HINT[0] = (f"interrupted: {args.out} holds every sample completed so far and loads;"
+                          f" continue with: {_resume_command(args.argv)}")
     with open_rig(args.config, backend=backend, seed=args.seed) as rig:
-        res = acquire(rig, args.out, plan, seed=args.seed, resume=args.resume,
+        res = acquire(rig, args.out, plan, seed=args.seed, resume=resume,
                       overwrite=args.overwrite, progress=not args.no_progress)
     sys.stdout.write(f"{res.n_samples} samples in {res.path} ({res.n_new} new, "
                      f"{res.wall_s:.1f} s, seed {res.seed}, backend {backend})\n")
@@ -58,6 +99,7 @@ def _cmd_acquire(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
+    from cflab._io import check_writable_dir, storage_error
     from cflab.models.configs import get_config
     from cflab.models.workflow import train_estimator
 
@@ -67,10 +109,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
         from cflab.vision.calibration import CameraCalibration
 
         calibration = CameraCalibration.load(args.calibration)
+    check_writable_dir(args.out, "estimator folder")  # before training, not after
+    if args.cache:
+        check_writable_dir(args.cache, "feature cache folder")
+    _INTERRUPT_HINT[0] = f"interrupted: nothing was saved to {args.out}; rerun the command"
     res = train_estimator(args.dataset, cfg, seed=args.seed, epochs=args.epochs,
                           cache_dir=args.cache, calibration=calibration,
                           progress=not args.no_progress)
-    res.estimator.save(args.out)
+    try:
+        res.estimator.save(args.out)
+    except OSError as exc:
+        raise storage_error(exc, f"saving the trained estimator to {args.out} (the folder may "
+                                 "be incomplete; rerun once fixed)") from None
     m = res.trained.metrics
     sys.stdout.write(f"{cfg.name}: {res.features.X.shape[1]} features, split "
                      f"{len(res.split.train)}/{len(res.split.val)}/{len(res.split.test)} "
@@ -92,22 +142,59 @@ def _metrics_text(label: str, m: dict) -> str:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
+    from cflab._io import atomic_write_text, check_writable_file
     from cflab.models.estimator import ForceEstimator
     from cflab.models.workflow import evaluate_estimator
 
+    if args.json:
+        check_writable_file(args.json, "--json file")  # before evaluating
     est = ForceEstimator.load(args.model)
+    if est.image_size_px is None:
+        sys.stdout.write(f"note: {args.model} does not record its training frames' size (saved "
+                         "by an older cflab): frame size and feature envelope are not checked\n")
     res = evaluate_estimator(est, args.dataset, progress=not args.no_progress)
     sys.stdout.write(_metrics_text(f"{args.dataset}", res))
     if res["n_skipped"]:
-        sys.stdout.write(f"{res['n_skipped']} frame(s) without a catheter were skipped\n")
+        reasons = ", ".join(f"{r.replace('_', ' ')}: {len(v)}" for r, v in res["skipped"].items())
+        sys.stdout.write(f"{res['n_skipped']} of {res['n_samples'] + res['n_skipped']} frame(s) "
+                         f"skipped ({reasons})\n")
+    if "camera_note" in res:
+        sys.stdout.write(f"warning: {res['camera_note']}\n")
     if "metrics_true" in res:
         sys.stdout.write(_metrics_text("vs twin truth", res["metrics_true"]))
     if args.json:
-        keep = {k: res[k] for k in ("mae_N", "mse_N2", "r2", "n_samples", "n_skipped")}
+        keep = {k: res[k] for k in ("mae_N", "mse_N2", "r2", "n_samples", "n_skipped",
+                                    "skipped")}
         if "metrics_true" in res:
             keep["metrics_true"] = {k: res["metrics_true"][k] for k in ("mae_N", "mse_N2", "r2")}
-        Path(args.json).write_text(json.dumps(keep, indent=2) + "\n", encoding="utf-8")
+        atomic_write_text(args.json, json.dumps(_json_safe(keep), indent=2) + "\n")
         sys.stdout.write(f"wrote {args.json}\n")
+    return 0
+
+
+def _json_safe(obj):
+    """NaN/inf as null (strict JSON), numpy scalars as Python numbers."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if hasattr(obj, "item"):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _cmd_repair(args: argparse.Namespace) -> int:
+    from cflab.dataset import repair_dataset
+
+    res = repair_dataset(args.dataset, keep="prefix" if args.truncate else "all")
+    if res.moved_to is None:
+        sys.stdout.write(f"{args.dataset}: {res.kept} samples, nothing to repair\n")
+    else:
+        sys.stdout.write(f"{args.dataset}: kept {res.kept} sample(s); moved {len(res.dropped)} "
+                         f"broken or later sample(s) and the original forces.csv to "
+                         f"{res.moved_to}\n")
     return 0
 
 
@@ -116,6 +203,15 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     sys.stdout.write(f"{write_report(args.figures)}\n")
     return 0
+
+
+#: The line printed on Ctrl-C (set by the command that runs).
+_INTERRUPT_HINT = ["interrupted"]
+
+
+def _resume_command(argv: list[str]) -> str:
+    argv = [a for a in argv if a not in ("--resume", "--overwrite")]
+    return shlex.join(["python", "-m", "cflab", *argv, "--resume"])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,13 +232,18 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--backend", default="sim", choices=["sim", "twin", "hardware"],
                    help="sim/twin: the digital twin (default); hardware: the bench")
     a.add_argument("--config", default=None, help="rig file (TOML/JSON); default: twin defaults")
-    a.add_argument("--n-samples", type=int, default=2000)
-    a.add_argument("--microsteps", type=int, default=3, help="micro-steps per sample")
-    a.add_argument("--cycles", type=int, default=0, help="loading/unloading cycles (0: one ramp)")
+    a.add_argument("--n-samples", type=_positive_int, default=2000)
+    a.add_argument("--microsteps", type=_positive_int, default=3, help="micro-steps per sample")
+    a.add_argument("--cycles", type=_nonneg_int, default=0,
+                   help="loading/unloading cycles (0: one ramp)")
     a.add_argument("--out", required=True, help="data-set folder, e.g. data/uniplanar")
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--resume", action="store_true", help="continue an interrupted run")
-    a.add_argument("--overwrite", action="store_true", help="replace a different data set")
+    a.add_argument("--truncate-to-valid", action="store_true",
+                   help="resume a broken set: keep its intact samples before the first broken "
+                        "one (the rest is moved to <out>/rejected/), then continue")
+    a.add_argument("--overwrite", action="store_true",
+                   help="DELETE a data set of another configuration in --out and acquire anew")
     a.add_argument("--no-progress", action="store_true", help="no progress bar")
     a.set_defaults(func=_cmd_acquire)
 
@@ -152,7 +253,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--config", type=int, default=0,
                    help="0: chapter-4 estimator (default); 1-10: Table 3.1 rows")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--epochs", type=int, default=None, help="override the configuration's epochs")
+    t.add_argument("--epochs", type=_positive_int, default=None,
+                   help="override the configuration's epochs (>= 1)")
     t.add_argument("--calibration", default=None, help="calibration.json to undistort with")
     t.add_argument("--cache", default=None, help="feature cache folder (default: none)")
     t.add_argument("--no-progress", action="store_true")
@@ -165,6 +267,14 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=_cmd_evaluate)
 
+    fix = sub.add_parser("repair", help="make a broken data-set folder load again (moves the "
+                                        "broken samples to <folder>/rejected/, deletes nothing)")
+    fix.add_argument("dataset", help="data-set folder")
+    fix.add_argument("--truncate", action="store_true",
+                     help="keep only the samples before the first broken one (so that "
+                          "`acquire --resume` can continue); default: every good sample")
+    fix.set_defaults(func=_cmd_repair)
+
     rep = sub.add_parser("report", help="rebuild figures/REPORT.md from the fragments")
     rep.add_argument("--figures", default="figures")
     rep.set_defaults(func=_cmd_report)
@@ -173,12 +283,22 @@ def main(argv: list[str] | None = None) -> int:
     v.set_defaults(func=lambda a: sys.stdout.write(f"{__version__}\n") and 0)
 
     args = p.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from cflab.devices import DeviceError
+    logging.captureWarnings(True)
+    from cflab._io import storage_error
+    from cflab.exceptions import CflabError
 
+    _INTERRUPT_HINT[0] = "interrupted"
     try:
         return int(args.func(args) or 0)
-    except (ValueError, DeviceError, FileNotFoundError, NotImplementedError) as exc:
-        log.error("%s", exc)
+    except KeyboardInterrupt:
+        sys.stderr.write(f"\n{_INTERRUPT_HINT[0]}\n")
+        return 130
+    except (CflabError, ValueError, NotImplementedError) as exc:
+        log.error("%s", exc, exc_info=args.verbose)
+        return 2
+    except OSError as exc:  # not raised on purpose by cflab: name the file and the cause
+        log.error("%s", storage_error(exc, f"{args.command} failed"), exc_info=args.verbose)
         return 2

@@ -131,6 +131,11 @@ class StorageError(CflabError, OSError):
     permission, a file where a folder is needed. ``errno`` and ``filename`` are set; the
     message says what was being written and what is left behind."""
 
+    def __str__(self) -> str:
+        msg = str(self.strerror if self.strerror is not None else super().__str__())
+        name = self.filename
+        return f"{msg} [{name}]" if name and str(name) not in msg else msg
+
 
 class RequestError(CflabError, ValueError):
     """A request line the firmware rejects before decoding it; ``seq`` is the guess it echoes."""
