@@ -68,14 +68,21 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 
 def check_writable_dir(path: str | Path, what: str = "output folder") -> Path:
-    """Make sure ``path`` is (or can be created as) a folder we can write into, before long
-    work: creates it, then writes and removes a probe file. Raises :class:`StorageError`."""
+    """Make sure ``path`` is a folder we can write into, or can be created as one, before long
+    work: writes and removes a probe file in it (or in its nearest existing parent, creating
+    nothing). Raises :class:`StorageError` (a file in the way, read-only, no permission, ...)."""
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise StorageError(errno.ENOTDIR, f"{what} {path} is a file, not a folder", str(path))
-    probe = path / f".cflab-write-test-{os.getpid()}{TMP_SUFFIX}"
+    probe_dir = path
+    while not probe_dir.exists():
+        if probe_dir.parent == probe_dir:
+            break
+        probe_dir = probe_dir.parent
+    if not probe_dir.is_dir():
+        what_is = "is" if probe_dir == path else f"would be inside {probe_dir}, which is"
+        raise StorageError(errno.ENOTDIR, f"{what} {path} {what_is} a file, not a folder",
+                           str(probe_dir))
+    probe = probe_dir / f".cflab-write-test-{os.getpid()}{TMP_SUFFIX}"
     try:
-        path.mkdir(parents=True, exist_ok=True)
         with open(probe, "wb") as fh:
             fh.write(b"ok")
             fh.flush()
@@ -86,7 +93,7 @@ def check_writable_dir(path: str | Path, what: str = "output folder") -> Path:
             probe.unlink(missing_ok=True)
         except OSError:
             pass
-        raise storage_error(exc, f"cannot write into the {what} {path}", path) from None
+        raise storage_error(exc, f"cannot write the {what} {path}", probe_dir) from None
     return path
 
 
