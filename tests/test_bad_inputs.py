@@ -256,12 +256,13 @@ def test_evaluate_on_one_sample_is_correct(estimator, frames, saved_estimator, t
 def test_control_loop_stops_on_refused_frames(estimator):
     """The loop's stops use the estimator's own check: black frames are a lost catheter,
     upside-down frames out of distribution (at the first: their estimate, tens of newtons, would
-    trip the ceiling before a second flagged frame)."""
+    trip the ceiling before a second flagged frame), and so are frames of another size."""
     from cflab.control import PDConfig, SafetyConfig, run_loop, step_reference
     from cflab.sim.manipulator import open_manipulator_twin
 
     for transform, reason in ((lambda f: np.zeros_like(f), "catheter_lost"),
-                              (lambda f: f[::-1].copy(), "out_of_distribution")):
+                              (lambda f: f[::-1].copy(), "out_of_distribution"),
+                              (lambda f: cv2.resize(f, (320, 240)), "out_of_distribution")):
         rig = open_manipulator_twin()
         grab = rig.camera.grab
 
@@ -551,6 +552,7 @@ def test_repair_keeps_every_good_sample(partial):
     assert r.returncode == 0, r.stderr
     ds = load_dataset(partial, verify="full")
     assert len(ds) == 10
+    assert list(ds.table["image"]) == [f"images/{k:06d}.png" for k in range(10)]  # resumable
     keep = [i for i in range(12) if i not in (5, 8)]
     np.testing.assert_array_equal(ds.forces_N, old[["fx_N", "fy_N"]].to_numpy()[keep])
     moved = list((partial / "rejected").glob("*/forces.csv"))
