@@ -49,9 +49,9 @@ import numpy as np
 from cflab.vision.algorithm1 import CatheterNotFoundError, algorithm1_points, algorithm1_points_fast
 from cflab.vision.centreline import centreline_points
 
-__all__ = ["CatheterNotFoundError", "FeatureSettings", "algorithm1_points", "algorithm1_points_fast",
-           "centreline_points", "thesis_dimension", "points_to_vector", "THESIS_DIMENSIONS",
-           "extract_points"]
+__all__ = ["CatheterNotFoundError", "FeatureSettings", "algorithm1_points",
+           "algorithm1_points_fast", "centreline_points", "thesis_dimension", "points_to_vector",
+           "THESIS_DIMENSIONS", "extract_points"]
 
 log = logging.getLogger(__name__)
 
@@ -172,7 +172,8 @@ class FeatureSettings:
                 or self.skip_px < 1:
             raise bad("skip_px", "must be a positive integer (px)")
         object.__setattr__(self, "skip_px", int(self.skip_px))
-        if isinstance(self.threshold, bool) or not isinstance(self.threshold, (int, float, np.integer, np.floating)) \
+        if isinstance(self.threshold, bool) \
+                or not isinstance(self.threshold, (int, float, np.integer, np.floating)) \
                 or not 0 <= self.threshold < 255:
             raise bad("threshold", "must be a grey level in [0, 255)")
         if self.n_points is not None:
@@ -186,7 +187,8 @@ class FeatureSettings:
             raise bad("undistort", "must be True or False")
         if not isinstance(self.calibration_path, str) or not self.calibration_path:
             raise bad("calibration_path", "must be a non-empty path string")
-        if isinstance(self.restart_offset_px, bool) or not isinstance(self.restart_offset_px, (int, np.integer)):
+        if isinstance(self.restart_offset_px, bool) \
+                or not isinstance(self.restart_offset_px, (int, np.integer)):
             raise bad("restart_offset_px", "must be an integer (px)")
         object.__setattr__(self, "restart_offset_px", int(self.restart_offset_px))
         if self.on_miss not in ("stop", "rescan"):

@@ -1,4 +1,5 @@
-"""The real UNO firmware in simavr: pins, registers and timing seen through the bridge's event log."""
+"""The real UNO firmware in simavr: pins, registers and timing seen through the bridge's event
+log."""
 
 from __future__ import annotations
 
