@@ -389,20 +389,24 @@ class DatasetWriter:
                 raise DatasetError(f"{csv_path}: header {lines[:1]} does not match "
                                    f"{header.strip()!r}")
             n = len(lines) - 1
-        # images without a row: a crash between image and row leaves at most sample n's
+        self.verify(n, full=False)
+        # images without a row: a crash between image and row leaves sample n's (removed, it
+        # is no sample); any later ones (rows cut by hand?) are moved aside, not deleted
         extra = []
         for f in images.iterdir():
             stem = f.name.split(".")[0]
             if f.name.endswith(TMP_SUFFIX) or (stem.isdigit() and int(stem) == n):
                 f.unlink()
             elif stem.isdigit() and int(stem) > n:
-                extra.append(f.name)
+                extra.append(f)
         if extra:
-            raise BrokenDatasetError(
-                f"{self.path}: {len(extra)} image(s) beyond the {n} listed samples "
-                f"({sorted(extra)[:3]}…): rows are missing from forces.csv. " + _REPAIR_HINT,
-                self.path, n)
-        self.verify(n, full=False)
+            dest = self.path / "rejected" / _dt.datetime.now(_dt.timezone.utc).strftime(
+                "%Y%m%dT%H%M%SZ") / "images"
+            dest.mkdir(parents=True, exist_ok=True)
+            for f in extra:
+                os.replace(f, dest / f.name)
+            log.warning("%s: moved %d image(s) without a row in forces.csv (beyond sample %d) "
+                        "to %s", self.path, len(extra), n, dest)
         return n
 
     def verify(self, n: int | None = None, *, full: bool = True) -> int:

@@ -505,7 +505,7 @@ def test_resume_completes_an_intact_set(partial):
 
 
 @pytest.mark.parametrize("damage", ["deleted image", "edited path", "cut image", "cut row",
-                                    "nan force", "stray image"])
+                                    "nan force"])
 def test_resume_refuses_a_broken_set(partial, damage):
     from cflab.dataset import load_dataset
 
@@ -527,19 +527,25 @@ def test_resume_refuses_a_broken_set(partial, damage):
         parts[2] = "nan"
         lines[6] = ",".join(parts)
         csv_path.write_text("".join(lines))
-    elif damage == "stray image":
-        (partial / "images" / "000017.png").write_bytes(img.read_bytes())
     before = csv_path.read_bytes()
     with pytest.raises(BrokenDatasetError) as exc:
         _resume(partial)
     assert csv_path.read_bytes() == before, "nothing may be appended to a broken set"
     assert "repair" in str(exc.value) and "--truncate-to-valid" in str(exc.value)
-    if damage != "stray image":
-        assert exc.value.n_good_prefix == 5 and exc.value.bad == [5]
+    assert exc.value.n_good_prefix == 5 and exc.value.bad == [5]
     if damage == "cut image":
         assert len(load_dataset(partial)) == 12  # the header is intact ...
         with pytest.raises(DatasetError, match="unreadable"):
             load_dataset(partial, verify="full")  # ... the full decode finds it
+
+
+def test_images_without_rows_are_moved_aside_not_deleted(partial):
+    stray = (partial / "images" / "000005.png").read_bytes()
+    (partial / "images" / "000017.png").write_bytes(stray)  # rows cut by hand, say
+    (partial / "images" / "000012.png").write_bytes(stray)  # the one a crash leaves
+    _resume(partial)
+    kept = list((partial / "rejected").glob("*/images/000017.png"))
+    assert len(kept) == 1 and kept[0].read_bytes() == stray
 
 
 def test_repair_keeps_every_good_sample(partial):

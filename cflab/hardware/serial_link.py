@@ -341,7 +341,7 @@ class SerialLink:
         """``PING``: ``(position_steps, pwm, flags)``; flags bit 0 moving, 1 heartbeat, 2 watchdog
         tripped. The host's position and duty are updated from the reply once it passed the
         range checks."""
-        with self.command("PING"):
+        with self.command("PING"), self._lock:  # exchange and state update as one
             rep = self.request("PING", timeout_s=timeout_s)
             vals = self._reply_ints(rep, "PING", 3)
             pos, pwm, flags = vals
@@ -371,8 +371,9 @@ class SerialLink:
         try:
             yield
         except BaseException as exc:
-            if not getattr(exc, "motor_stopped", False):
-                self.fail_safe(f"{what} failed ({type(exc).__name__}: {exc})")
+            # never under the link lock: stopping the keep-alive waits for its thread
+            self.fail_safe(f"{what} failed ({type(exc).__name__}: {exc})",
+                           force_stop=isinstance(exc, LinkInconsistentError))
             raise
 
     def fail_safe(self, why: str, *, force_stop: bool = False) -> bool:
@@ -402,13 +403,11 @@ class SerialLink:
         return stopped
 
     def _declare_inconsistent(self, why: str) -> None:
-        """Refuse further commands, stop the motor and raise :class:`LinkInconsistentError`."""
+        """Refuse further commands and raise :class:`LinkInconsistentError` (inside
+        :meth:`command`, which then stops the motor whatever the host believes its duty is)."""
         self._inconsistent = why
-        self.fail_safe(f"link inconsistent: {why}", force_stop=True)
-        exc = LinkInconsistentError(f"{self.config.port}: {why}; the motor was stopped and the "
+        raise LinkInconsistentError(f"{self.config.port}: {why}; the motor was stopped and the "
                                     "link refuses further commands until it is opened again")
-        exc.motor_stopped = True  # command() does not repeat the fail-safe
-        raise exc
 
     def _reply_ints(self, rep: Reply, what: str, n: int) -> tuple[int, ...]:
         try:
@@ -494,12 +493,13 @@ class SerialStage:
                     f"leaves the travel limits [{lo}, {hi}] micro-steps")
             sc = link.stage_config
             expected_s = abs(n) / sc.step_rate_hz + sc.settle_s
-            rep = link.request("MOVE", n, timeout_s=link.config.timeout_s + expected_s)
-            (pos,) = link._reply_ints(rep, "MOVE", 1)
-            if pos != target:
-                link._declare_inconsistent(f"MOVE {n} from {target - n} answered position {pos}, "
-                                           f"not {target} (travel [{lo}, {hi}])")
-            link._position = pos
+            with link._lock:  # exchange and state update as one
+                rep = link.request("MOVE", n, timeout_s=link.config.timeout_s + expected_s)
+                (pos,) = link._reply_ints(rep, "MOVE", 1)
+                if pos != target:
+                    link._declare_inconsistent(f"MOVE {n} from {target - n} answered position "
+                                               f"{pos}, not {target} (travel [{lo}, {hi}])")
+                link._position = pos
 
 
 class SerialMotor:
@@ -531,12 +531,13 @@ class SerialMotor:
         with link.command(f"PWM {pwm!r}"):
             check_value(Real(), "pwm", pwm)
             value = int(max(-P.PWM_MAX, min(P.PWM_MAX, round(pwm))))
-            self.uncertain = True
-            rep = link.request("PWM", value)
-            (got,) = link._reply_ints(rep, "PWM", 1)
-            if got != value:
-                link._declare_inconsistent(f"PWM {value} answered duty {got}")
-            self.pwm, self.uncertain = got, False
+            with link._lock:  # exchange and state update as one (the keep-alive's PING too)
+                self.uncertain = True
+                rep = link.request("PWM", value)
+                (got,) = link._reply_ints(rep, "PWM", 1)
+                if got != value:
+                    link._declare_inconsistent(f"PWM {value} answered duty {got}")
+                self.pwm, self.uncertain = got, False
             if value:
                 link._start_keepalive()
             else:
@@ -547,12 +548,13 @@ class SerialMotor:
         link = self._link
         with link.command("STOP", allow_inconsistent=True):
             link.stop_keepalive()
-            self.uncertain = True
-            rep = link.request("STOP")
-            (got,) = link._reply_ints(rep, "STOP", 1)
-            if got != 0:
-                link._declare_inconsistent(f"STOP answered duty {got}")
-            self.pwm, self.uncertain = 0, False
+            with link._lock:
+                self.uncertain = True
+                rep = link.request("STOP")
+                (got,) = link._reply_ints(rep, "STOP", 1)
+                if got != 0:
+                    link._declare_inconsistent(f"STOP answered duty {got}")
+                self.pwm, self.uncertain = 0, False
 
 
 class SerialHeartbeat:

@@ -298,7 +298,7 @@ def test_watchdog_stops_motor_after_host_process_is_killed(sim_board, tmp_path):
     script = textwrap.dedent(f"""
         import sys, time
         from cflab.config import SerialPortConfig
-from cflab.hardware.serial_link import SerialLink
+        from cflab.hardware.serial_link import SerialLink
         link = SerialLink(SerialPortConfig(port={sim_board.port!r}, timeout_s=3.0))
         link.motor.set_pwm(200)
         print("READY", flush=True)
