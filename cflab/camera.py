@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cflab._validation import FINITE, POSITIVE, Integer, Validated, Vector, check
+from cflab._validation import FINITE, Integer, Real, Validated, Vector, check
 
 __all__ = [
     "CameraModel",
@@ -99,8 +99,9 @@ class CameraModel(Validated):
     height_px: int = 480
 
     _prefix = "camera"
-    _constraints = {"fx_px": POSITIVE, "fy_px": POSITIVE, "width_px": Integer(1),
-                    "height_px": Integer(1), "cx_px": FINITE, "cy_px": FINITE,
+    _constraints = {"fx_px": Real(0.0, 1e6, lo_open=True), "fy_px": Real(0.0, 1e6, lo_open=True),
+                    "width_px": Integer(1, 100_000), "height_px": Integer(1, 100_000),
+                    "cx_px": FINITE, "cy_px": FINITE,
                     "dist": Vector(5, what="must be 5 finite numbers (k1, k2, p1, p2, k3)")}
 
     def _check_relations(self) -> None:

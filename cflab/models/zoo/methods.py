@@ -717,6 +717,8 @@ def evaluate_zoo(est: ZooEstimator, dataset, *, n_jobs: int = 2, frames=None) ->
         raise ValueError(f"{dataset}: no frame of the data set gave an estimate")
     out = force_metrics(ds.forces_N[ok], pred[ok])
     out["n_skipped"] = int((~ok).sum())
+    out["skipped"] = {"catheter_not_found": np.flatnonzero(~ok).tolist()} if out["n_skipped"] \
+        else {}
     if ds.true_forces_N is not None:
         out["metrics_true"] = force_metrics(ds.true_forces_N[ok], pred[ok])
     out["predictions_N"] = pred

@@ -1,5 +1,5 @@
 // cflab UNO firmware: protocol constants shared by the sketch (see ../PROTOCOL.md).
-// The host side mirrors every value here in cflab/hardware/protocol.py; change both together.
+// The host side mirrors every value here in cflab/hardware/uno_protocol.py; change both together.
 #ifndef CFLAB_PROTOCOL_H
 #define CFLAB_PROTOCOL_H
 
