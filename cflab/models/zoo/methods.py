@@ -189,7 +189,7 @@ class _ThesisFeatureEstimator(ZooEstimator):
 
     def _fit(self, frames, y, val):
         from cflab.models.configs import get_config
-        from cflab.models.estimator import ForceEstimator
+        from cflab.models.estimator import ForceEstimator, TrainingFrames
         from cflab.models.splits import Split
         from cflab.models.training import train_config
         from cflab.models.workflow import feature_settings_for
@@ -210,8 +210,12 @@ class _ThesisFeatureEstimator(ZooEstimator):
         trained = train_config(cfg, Xall, yall, split, epochs=self.params["epochs"],
                                random_state=self.params["seed"])
         settings = feature_settings_for(cfg, n_points=n_points)
-        self.estimator_ = ForceEstimator.from_pipeline(trained.pipeline, settings,
-                                                       meta={"config": cfg.no})
+        # the training frames' profile, as cflab.models.workflow records it, so predict_one
+        # refuses frames unlike these (and accepts what they showed, e.g. a shaft at a border)
+        profile = TrainingFrames.from_features(X, settings, frames.image_size)
+        self.estimator_ = ForceEstimator.from_pipeline(
+            trained.pipeline, settings,
+            meta={"config": cfg.no, "training_frames": profile.to_dict()})
         net = self.estimator_.net
         self.n_params_ = int(sum(w.size + b.size for w, b in zip(net.weights, net.biases)))
 
