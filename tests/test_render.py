@@ -295,7 +295,7 @@ def test_render_input_validation(renderer):
 
 
 def test_polyline_distance_exact_against_brute_force():
-    from cflab.sim.render import _polyline_distance, _resample_polyline
+    from cflab.sim._raster import _polyline_distance, _resample_polyline
 
     dense, s = _resample_polyline(arc(20.0, 40), 0.3e-3)
     rng = np.random.default_rng(5)

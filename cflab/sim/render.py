@@ -38,267 +38,27 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
 
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
-from cflab._validation import FINITE, NONNEG, POSITIVE, InstanceOf, Real, Validated, Vector, check
 from cflab.camera import CameraModel, PlanePose, plane_coordinates
+from cflab.sim._raster import (
+    _RESAMPLE_PX,
+    _clean_polyline,
+    _dt_labels_row_major,
+    _polyline_distance,
+    _ramp,
+    _resample_polyline,
+)
+from cflab.sim.scene import DEFAULT_DISTANCE_M, RenderExtras, SceneConfig
 
 __all__ = ["SceneConfig", "RenderExtras", "RigRenderer", "DEFAULT_DISTANCE_M"]
 
 logger = logging.getLogger(__name__)
 
-#: Camera–plane distance such that a 65 mm straight shaft spans ≈ 275 px (0.065·645/0.152).
-DEFAULT_DISTANCE_M = 0.152
 
 _FAR_M = 1.0e3  # plane coordinate assigned to pixels whose ray misses the plane
-_RESAMPLE_PX = 1.5  # target spacing (camera px) of the resampled centreline used for queries
-
-
-def _check_finite_pair(name: str, value: object) -> tuple[float, float]:
-    try:
-        pair = tuple(float(v) for v in value)  # type: ignore[union-attr]
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a pair of finite numbers, got {value!r}") from exc
-    if len(pair) != 2 or not all(math.isfinite(v) for v in pair):
-        raise ValueError(f"{name} must be a pair of finite numbers, got {value!r}")
-    return pair  # type: ignore[return-value]
-
-
-@dataclass(frozen=True)
-class SceneConfig(Validated):
-    """Geometry, grey levels and imaging artefacts of the rig frame.
-
-    Parameters
-    ----------
-    camera : CameraModel
-        Camera intrinsics/distortion (default: thesis C920).
-    distance_m : float
-        Depth of the bending-plane origin along the optical axis, metres.
-    base_px : (float, float)
-        Distorted pixel where the clamp point ``(0, 0)`` appears, px.
-    plane_tilt_deg : (float, float)
-        Tilt of the bending plane about its X and Y axes, degrees (0 = parallel to the sensor).
-    shaft_diameter_m, sheath_diameter_m : float
-        Outer diameters of the deflectable shaft (7 Fr = 2.33 mm) and of the sheath, metres.
-    tip_electrode_length_m : float
-        Arc length of the distal electrode (excluding the cap), metres.
-    holder_length_m, holder_height_m, holder_gap_m : float
-        Holder block size along X and Y, and gap between its right face and the base, metres.
-    sensor_half_width_m, sensor_depth_m : float
-        Force-sensor block half-extent along the face and depth behind it, metres.
-    background_grey, shaft_grey, tip_grey, sheath_grey, holder_grey, sensor_grey : float
-        Mean grey levels (0–255) before vignetting and noise (the tip grey is the distal
-        electrode's).
-    background_gradient_levels : float
-        Peak-to-peak linear illumination gradient of the backdrop across the field of view,
-        grey levels.
-    background_gradient_angle_deg : float
-        Direction of that gradient in the image (0 = increasing towards +u), degrees.
-    background_texture_std : float
-        Standard deviation of the smooth backdrop texture, grey levels.
-    background_texture_length_m : float
-        Correlation length of the texture on the backdrop plane, metres.
-    noise_std : float
-        Per-frame Gaussian sensor noise, grey levels.
-    vignetting : float
-        Fractional brightness loss at the image corners (0 = none), quadratic in radius.
-    edge_width_px : float
-        Width of the anti-aliasing ramp across an edge in pixels (1 = box-filtered pixel).
-    """
-
-    camera: CameraModel = field(default_factory=CameraModel.thesis_c920)
-    distance_m: float = DEFAULT_DISTANCE_M
-    base_px: tuple[float, float] = (40.0, 330.0)
-    plane_tilt_deg: tuple[float, float] = (0.0, 0.0)
-    shaft_diameter_m: float = 2.33e-3
-    sheath_diameter_m: float = 3.0e-3
-    tip_electrode_length_m: float = 4.0e-3
-    holder_length_m: float = 10.0e-3
-    holder_height_m: float = 14.0e-3
-    holder_gap_m: float = 2.0e-3
-    sensor_half_width_m: float = 20.0e-3
-    sensor_depth_m: float = 25.0e-3
-    background_grey: float = 190.0
-    shaft_grey: float = 35.0
-    tip_grey: float = 55.0
-    sheath_grey: float = 60.0
-    holder_grey: float = 150.0
-    sensor_grey: float = 170.0
-    background_gradient_levels: float = 20.0
-    background_gradient_angle_deg: float = 30.0
-    background_texture_std: float = 4.0
-    background_texture_length_m: float = 0.01
-    noise_std: float = 2.0
-    vignetting: float = 0.12
-    edge_width_px: float = 1.0
-
-    _constraints = {
-        "camera": InstanceOf(CameraModel),
-        "base_px": Vector(2, what="must be a pair of finite numbers"),
-        "plane_tilt_deg": Vector(2, Real(-80.0, 80.0, lo_open=True, hi_open=True),
-                                 what="must be a pair of finite numbers"),
-        **{n: POSITIVE for n in ("distance_m", "shaft_diameter_m", "sheath_diameter_m",
-                                 "holder_length_m", "holder_height_m", "sensor_half_width_m",
-                                 "sensor_depth_m", "background_texture_length_m")},
-        **{n: NONNEG for n in ("tip_electrode_length_m", "holder_gap_m",
-                               "background_gradient_levels", "background_texture_std",
-                               "noise_std")},
-        **{n: Real(0.0, 255.0) for n in ("background_grey", "shaft_grey", "tip_grey",
-                                         "sheath_grey", "holder_grey", "sensor_grey")},
-        "background_gradient_angle_deg": FINITE,
-        "vignetting": Real(0.0, 1.0, hi_open=True),
-        "edge_width_px": Real(0.5, 4.0),
-    }
-
-    def _check_relations(self) -> None:
-        check(self.sheath_diameter_m >= self.shaft_diameter_m, "sheath_diameter_m",
-              f"must be >= shaft_diameter_m={self.shaft_diameter_m}", self.sheath_diameter_m)
-        check(self.holder_height_m > self.sheath_diameter_m, "holder_height_m",
-              f"must exceed sheath_diameter_m={self.sheath_diameter_m}", self.holder_height_m)
-        for f in fields(self):  # store plain floats (and float pairs)
-            if f.name == "camera":
-                continue
-            v = getattr(self, f.name)
-            object.__setattr__(self, f.name, tuple(float(x) for x in v)
-                               if isinstance(v, (tuple, list, np.ndarray)) else float(v))
-
-
-@dataclass(frozen=True)
-class RenderExtras:
-    """Optional per-frame perturbations.
-
-    Parameters
-    ----------
-    lighting_gradient : (float, float)
-        Relative gain change across the full image width and height: the frame is multiplied
-        by ``1 + gx·(u − W/2)/W + gy·(v − H/2)/H`` (dimensionless).
-    blobs : sequence of ((float, float), float, float)
-        Distractor discs ``(centre_px, radius_px, grey)``, drawn anti-aliased in the image in
-        front of everything else, before gain and noise.
-    """
-
-    lighting_gradient: tuple[float, float] = (0.0, 0.0)
-    blobs: tuple = ()
-
-    def __post_init__(self) -> None:
-        gx, gy = _check_finite_pair("lighting_gradient", self.lighting_gradient)
-        if abs(gx) >= 2 or abs(gy) >= 2:
-            raise ValueError("lighting_gradient components must be within ±2, "
-                             f"got {self.lighting_gradient}")
-        object.__setattr__(self, "lighting_gradient", (gx, gy))
-        blobs = []
-        for i, blob in enumerate(self.blobs):
-            try:
-                centre, radius, grey = blob
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"blobs[{i}] must be (centre_px, radius_px, grey), "
-                                 f"got {blob!r}") from exc
-            centre = _check_finite_pair(f"blobs[{i}] centre_px", centre)
-            radius, grey = float(radius), float(grey)
-            if not (math.isfinite(radius) and radius > 0):
-                raise ValueError(f"blobs[{i}] radius_px must be > 0, got {radius!r}")
-            if not 0 <= grey <= 255:
-                raise ValueError(f"blobs[{i}] grey must be in [0, 255], got {grey!r}")
-            blobs.append((centre, radius, grey))
-        object.__setattr__(self, "blobs", tuple(blobs))
-
-
-def _ramp(signed_distance_m: np.ndarray, inv_width_per_m: np.ndarray) -> np.ndarray:
-    """Box-filter coverage of a pixel by a shape from the signed distance of its centre."""
-    half = np.asarray(0.5, dtype=inv_width_per_m.dtype)
-    out = half - signed_distance_m * inv_width_per_m
-    return np.clip(out, 0, 1, out=out)
-
-
-def _clean_polyline(pts: np.ndarray) -> np.ndarray:
-    """Drop consecutive duplicate vertices (zero-length segments)."""
-    keep = np.ones(len(pts), dtype=bool)
-    keep[1:] = np.hypot(*np.diff(pts, axis=0).T) > 1e-12
-    return pts[keep]
-
-
-def _resample_polyline(pts: np.ndarray, spacing_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Subdivide every segment to at most ``spacing_m``; keeps all vertices (same polyline).
-
-    Returns the dense vertices ``(m, 2)`` and their arc lengths ``(m,)`` in metres.
-    """
-    seg = np.diff(pts, axis=0)
-    seg_len = np.hypot(seg[:, 0], seg[:, 1])
-    k = np.maximum(1, np.ceil(seg_len / spacing_m)).astype(np.int64)
-    idx = np.repeat(np.arange(len(seg)), k)
-    start = np.repeat(np.cumsum(k) - k, k)
-    frac = (np.arange(int(k.sum())) - start) / np.repeat(k, k)
-    dense = np.vstack([pts[idx] + frac[:, None] * seg[idx], pts[-1:]])
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(dense, axis=0).T))])
-    return dense, s
-
-
-def _polyline_distance(
-    q: np.ndarray, dense: np.ndarray, s: np.ndarray, k_hint: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Exact distance from points ``q`` to a dense polyline, and arc length of the foot point.
-
-    ``k_hint`` is an (approximately) nearest vertex index per point; if None it is found with a
-    KD-tree. The exact foot point is then searched on the segments around the hint.
-    """
-    n_seg = len(dense) - 1
-    if k_hint is None:
-        _, k_hint = cKDTree(dense).query(q)
-    # Walk the hint downhill to the locally nearest vertex (hints from pixel-rounded seeds can be
-    # a few vertices off where vertices are denser than pixels).
-    k = np.asarray(k_hint, dtype=np.int64).copy()
-    active = np.arange(len(q))
-    for _ in range(len(dense)):
-        ka = k[active]
-        qa = q[active]
-        cand = np.clip(ka[:, None] + np.arange(-1, 2)[None, :], 0, n_seg)
-        dv = dense[cand] - qa[:, None, :]
-        step = np.argmin(np.einsum("nij,nij->ni", dv, dv), axis=1) - 1
-        new_k = np.clip(ka + step, 0, n_seg)
-        moved = new_k != ka
-        k[active] = new_k
-        active = active[moved]
-        if active.size == 0:
-            break
-    offsets = np.arange(-2, 2)
-    j = np.clip(k[:, None] + offsets[None, :], 0, n_seg - 1)  # (N, 4) candidate segments
-    seg = np.diff(dense, axis=0)
-    l2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-30)[j]
-    ax, ay = dense[j, 0], dense[j, 1]
-    bx, by = seg[j, 0], seg[j, 1]
-    px = q[:, :1] - ax
-    py = q[:, 1:] - ay
-    t = np.clip((px * bx + py * by) / l2, 0.0, 1.0)
-    dx = px - t * bx
-    dy = py - t * by
-    d2 = dx * dx + dy * dy
-    best = np.argmin(d2, axis=1)
-    rows = np.arange(len(q))
-    best_d2 = d2[rows, best]
-    jb = j[rows, best]
-    best_s = s[jb] + t[rows, best] * np.sqrt(l2[rows, best])
-    return np.sqrt(best_d2), best_s
-
-
-def _dt_labels_row_major() -> bool:
-    """Check that ``cv2.distanceTransformWithLabels`` numbers zero pixels in row-major order.
-
-    The fast shaft path relies on it; otherwise a KD-tree is used (same result, slower).
-    """
-    src = np.full((9, 11), 255, dtype=np.uint8)
-    zeros = [(1, 8), (4, 2), (7, 9)]  # (row, col), row-major order
-    for r, c in zeros:
-        src[r, c] = 0
-    _, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
-    ok = [int(labels[r, c]) for r, c in zeros] == [1, 2, 3] and int(labels[0, 10]) == 1 \
-        and int(labels[8, 0]) == 2
-    if not ok:
-        logger.info("distanceTransformWithLabels label order differs; using the KD-tree path")
-    return ok
 
 
 class RigRenderer:
