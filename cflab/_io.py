@@ -42,6 +42,22 @@ def storage_error(exc: OSError, what: str, path: str | Path | None = None) -> St
                         str(path) if path is not None else None)
 
 
+def _write_fsynced(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path``, flushed and fsync'ed."""
+    with open(path, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _discard(path: Path) -> None:
+    """Remove ``path`` if it exists; a failure to remove it is ignored (cleanup after an error)."""
+    try:
+        path.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` so that a crash leaves the old file or the new one, never half:
     a temporary file beside it, flushed and fsync'ed, then renamed over it. On an OS error the
@@ -49,16 +65,10 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     path = Path(path)
     tmp = path.with_name(path.name + TMP_SUFFIX)
     try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
+        _write_fsynced(tmp, data)
         os.replace(tmp, path)
     except OSError as exc:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
+        _discard(tmp)
         raise storage_error(exc, f"writing {path}", path) from None
 
 
@@ -83,16 +93,10 @@ def check_writable_dir(path: str | Path, what: str = "output folder") -> Path:
                            str(probe_dir))
     probe = probe_dir / f".cflab-write-test-{os.getpid()}{TMP_SUFFIX}"
     try:
-        with open(probe, "wb") as fh:
-            fh.write(b"ok")
-            fh.flush()
-            os.fsync(fh.fileno())
+        _write_fsynced(probe, b"ok")
         probe.unlink()
     except OSError as exc:
-        try:
-            probe.unlink(missing_ok=True)
-        except OSError:
-            pass
+        _discard(probe)
         raise storage_error(exc, f"cannot write the {what} {path}", probe_dir) from None
     return path
 
