@@ -57,8 +57,13 @@ def check(points, poly, cap, what):
 PERTURBATIONS = {
     "plain": None,
     "gradient": RenderExtras(lighting_gradient=(-0.9, 0.5)),
-    "distractors": RenderExtras(blobs=(((20, 110), 15, 20), ((250, 100), 11, 10),
+    # the original case: a dark disc just past the fully deflected tip (the tip search used
+    # to read its background level off the disc and collapse the tip onto the last centre)
+    "distractors": RenderExtras(blobs=(((20, 110), 15, 20), ((200, 140), 11, 10),
                                        ((470, 300), 30, 15), ((330, 420), 8, 25))),
+    # the same with that disc further from the tip
+    "distractors_far": RenderExtras(blobs=(((20, 110), 15, 20), ((250, 100), 11, 10),
+                                           ((470, 300), 30, 15), ((330, 420), 8, 25))),
     "both": RenderExtras(lighting_gradient=(0.7, -0.8), blobs=(((120, 230), 13, 25),)),
 }
 

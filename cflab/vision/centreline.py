@@ -23,7 +23,9 @@ above the shaft or noise break it. :func:`centreline_points` instead
    profiles without two clean edges (the rounded tip, occlusions) are dropped;
 5. **tip**: from the last valid centre the grey levels are sampled along the tangent; the
    half-level crossing is the end of the rounded tip cap — the returned last point is the
-   visible tip (the cap end, one shaft radius beyond the end of the centreline proper).
+   visible tip (the cap end, one shaft radius beyond the end of the centreline proper). The
+   level beyond the cap is an upper quantile of that profile, so a dark object a few shaft
+   widths past the tip does not pull the half level down.
 
 Assumptions: the catheter enters from the left border, its x coordinate increases from base
 to tip (tip angle below 90°), it is darker than its surroundings by ``contrast``. A dark object
@@ -248,7 +250,11 @@ def centreline_points(image: np.ndarray, *, step_px: float = 3.0, contrast: floa
     sa = np.arange(0.0, 3.0 * profile_half_px, ds)
     va = _sample(grey, pts[-1, 0] + sa * t_end[0], pts[-1, 1] + sa * t_end[1])
     inside = float(np.min(va[: max(2, int(2.0 / ds))]))
-    outside = float(np.median(va[-outer:]))
+    # The level beyond the cap: the 75th percentile of the whole tangent profile, not the
+    # samples at its far end, which can land on another dark object (a distractor a few shaft
+    # widths past the tip made the tip collapse onto the last centre). It is the background
+    # level while the cap and any such object cover less than a quarter of the profile.
+    outside = float(np.percentile(va, 75))
     hl = 0.5 * (inside + outside)
     above = np.flatnonzero(va >= hl)
     if len(above) and above[0] > 0:
