@@ -12,6 +12,19 @@ os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 REPO = Path(__file__).resolve().parents[1]
+#: Read-only shared data beside the clone (CI puts a copy there): ``<repo>/../shared``.
+SHARED = REPO.parent / "shared"
+
+
+def require_shared(relpath: str) -> Path:
+    """``SHARED / relpath``; skip when it is absent, except under ``CI=true``, where it fails."""
+    path = SHARED / relpath
+    if not path.exists():
+        msg = f"shared data absent: {path} (expected a copy of shared/ beside the clone)"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"{msg}; CI=true: missing shared data is an error", pytrace=False)
+        pytest.skip(msg)
+    return path
 
 
 @pytest.fixture(scope="session")

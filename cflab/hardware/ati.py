@@ -41,15 +41,20 @@ log = logging.getLogger(__name__)
 
 AXIS_NAMES = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
 
-#: Units per lbf / per lbf·in / per in, as ATI's ``ForceConv``/``TorqueConv``/``DistConv``.
-_FORCE_PER_LBF = {"lb": 1.0, "lbf": 1.0, "klb": 1e-3, "klbf": 1e-3, "N": 4.44822161526,
-                  "kN": 4.44822161526e-3, "kg": 0.45359237, "g": 453.59237}
+#: Units per lbf / per lbf·in / per in, as ATI's ``ForceConv``/``TorqueConv``/``DistConv``,
+#: from the exact definitions (1 lbf = 4.4482216152605 N, 1 in = 0.0254 m) so that the
+#: conversions are consistent (N-m per N per m is 1 to the last bit; ATI's rounded
+#: 0.112984829028 left a 4e-12 relative error on the transformed torque rows).
+_LBF_N = 4.4482216152605
+_LBFIN_NM = _LBF_N * 0.0254
+_FORCE_PER_LBF = {"lb": 1.0, "lbf": 1.0, "klb": 1e-3, "klbf": 1e-3, "N": _LBF_N,
+                  "kN": _LBF_N * 1e-3, "kg": 0.45359237, "g": 453.59237}
 _TORQUE_PER_LBFIN = {**{u: 1.0 for u in ("in-lb", "in-lbf", "lb-in", "lbf-in")},
                      **{u: 1 / 12 for u in ("ft-lb", "lb-ft", "ft-lbf", "lbf-ft")},
-                     "N-m": 0.112984829028, "Nm": 0.112984829028,
-                     "N-mm": 112.984829028, "Nmm": 112.984829028,
-                     "kg-cm": 1.1521246198, "kgcm": 1.1521246198,
-                     "kN-m": 0.000112984829028, "kNm": 0.000112984829028}
+                     "N-m": _LBFIN_NM, "Nm": _LBFIN_NM,
+                     "N-mm": _LBFIN_NM * 1e3, "Nmm": _LBFIN_NM * 1e3,
+                     "kg-cm": 0.45359237 * 2.54, "kgcm": 0.45359237 * 2.54,
+                     "kN-m": _LBFIN_NM * 1e-3, "kNm": _LBFIN_NM * 1e-3}
 _DIST_PER_IN = {"in": 1.0, "m": 0.0254, "cm": 2.54, "mm": 25.4, "ft": 1 / 12}
 _ANGLE_PER_DEG = {"deg": 1.0, "degree": 1.0, "degrees": 1.0,
                   "rad": math.pi / 180, "radian": math.pi / 180, "radians": math.pi / 180}
