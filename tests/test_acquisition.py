@@ -47,7 +47,11 @@ def test_reference_dataset_layout(reference):
     assert len(ds) == N and ds.image_size == (640, 480)
     t = ds.table
     assert t["stage_steps"].tolist() == [3 * (i + 1) for i in range(N)]
-    np.testing.assert_allclose(t["stage_m"], t["stage_steps"] * StageConfig().step_m)
+    # the rig's documented stage (README, thesis §2.3): 1600 micro-steps per revolution on a
+    # 10 mm lead, i.e. 6.25 µm per micro-step, written out here rather than taken from StageConfig
+    stage = ds.meta["identity"]["rig"]["stage"]
+    assert (stage["microsteps_per_rev"], stage["lead_m"]) == (1600, 0.010), stage
+    np.testing.assert_allclose(t["stage_m"], t["stage_steps"] * 6.25e-6, rtol=1e-12)
     assert np.all(np.diff(t["t_s"]) > 0)
     assert set(t["contact"]) <= {"free", "stick", "slip"}
     meta = ds.meta

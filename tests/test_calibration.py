@@ -59,9 +59,36 @@ def test_twin_undistortion_map_matches_truth(twin_calibration):
     assert np.abs(ideal_model - ideal_ours).max() < 1e-3
 
 
-def test_undistort_image_straightens_board(twin_views, twin_calibration):
-    out = undistort(twin_views[0], twin_calibration)
-    assert out.shape == twin_views[0].shape and out.dtype == np.uint8
+def _max_line_deviation_px(img, pattern):
+    """Largest distance of a detected inner corner from the straight line fitted (total least
+    squares) through its row or column of the board, px. A planar board's rows and columns are
+    straight under a pinhole camera; lens distortion bows them."""
+    ok, c = cv2.findChessboardCorners(img, pattern)
+    assert ok, "board not found"
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
+    c = cv2.cornerSubPix(img, c, (5, 5), (-1, -1), crit).reshape(pattern[1], pattern[0], 2)
+    dev = []
+    for line in list(c) + list(c.transpose(1, 0, 2)):
+        centred = line - line.mean(axis=0)
+        normal = np.linalg.svd(centred)[2][1]
+        dev.append(np.abs(centred @ normal).max())
+    return float(max(dev))
+
+
+def test_undistort_image_straightens_board(twin_calibration):
+    """A 13x9 board close to the camera reaches the image border, where the thesis C920's
+    distortion bows its rows by about 0.5 px; undistorted with our calibration they are
+    straight to the corner detector's noise (about 0.1 px)."""
+    pattern = (13, 9)
+    views, _ = render_chessboard_views(TRUE, ChessboardSpec(pattern, 0.02), n_views=3, seed=1,
+                                       distance_range_m=(0.3, 0.32), max_tilt_deg=6.0,
+                                       max_roll_deg=3.0)
+    for img in views:
+        out = undistort(img, twin_calibration)
+        assert out.shape == img.shape and out.dtype == np.uint8
+        raw, straightened = _max_line_deviation_px(img, pattern), _max_line_deviation_px(out, pattern)
+        assert raw > 0.3, f"view not distorted enough to test: {raw:.3f} px"
+        assert straightened < 0.2 and straightened < 0.4 * raw, (raw, straightened)
 
 
 def test_accepts_paths_colour_and_grey(tmp_path, twin_views):

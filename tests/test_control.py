@@ -1,4 +1,4 @@
-"""PD law, metrics, references, run names, and the frame-rate-vs-100 ms comparison (quick)."""
+"""PD law, metrics, references, run names, and the frame-rate-vs-100 ms comparison (quick, surrogate twin)."""
 
 from __future__ import annotations
 
@@ -61,3 +61,21 @@ def test_rms_and_references():
     assert run_name("step", 0.1) == "step_100ms"
 
 
+
+
+def test_frame_rate_loop_tracks_the_sinusoids_better_than_the_100ms_loop():
+    """The comparison notebook 06 reports, fast and with only the period changed: the same P
+    gain (Kd = 0, so no derivative scaling enters) at a 33 ms and a 100 ms period on the
+    surrogate twin (true force of the delivered frame + estimator-sized noise); the frame-rate
+    loop's RMS error against the true force is lower by at least 10 % on both sinusoids (the
+    twin gives about 20 %)."""
+    from cflab.control.experiments import PERIODS_S, run_experiment
+
+    rms = {}
+    for label, T in PERIODS_S.items():
+        for exp in ("sine_0p5hz", "sine_1hz"):
+            r = run_experiment(None, exp, PDConfig(2000.0, 0.0, period_s=T), quick=True, seed=0)
+            assert r.stop_reason == "completed", (label, exp, r.stop_reason)
+            rms[label, exp] = r.metrics["rms_error_true_N"]
+    for exp in ("sine_0p5hz", "sine_1hz"):
+        assert rms["33ms", exp] < 0.9 * rms["100ms", exp], rms

@@ -133,8 +133,25 @@ def test_errors():
             fn([[0, 1]], 5, 100)
 
 
-def test_thesis_dimensions_and_span_rule():
-    assert {s: thesis_dimension(s) for s in (5, 15, 24, 10)} == {5: 106, 15: 36, 24: 22, 10: 48}
+def test_thesis_dimensions_are_those_of_the_thesis_text():
+    """The quoted constants against the thesis itself: the (feature dim, skip points) columns of
+    Table 3.1 and chapter 4's "skip point of 10 pixels" with "48 input neurons"."""
+    import re
+
+    from .conftest import require_shared
+
+    text = require_shared("thesis/000_365ccf0c167e04e7.txt").read_text(encoding="utf-8")
+    table = text[text.index("Table 3.1:"):]
+    rows = re.findall(r"^(\d+)\t(?:DNN|ANN|SVR)\t[^\t]*\t[^\t]*\t(\d+)\t(\d+)\t", table, re.M)[:10]
+    assert [int(r[0]) for r in rows] == list(range(1, 11))
+    quoted = {int(skip): int(dim) for _, dim, skip in rows}
+    assert "skip point of 10 pixels" in text
+    assert re.search(r"has 48 input neurons", text)
+    quoted[10] = 48
+    assert {s: thesis_dimension(s) for s in quoted} == quoted and len(quoted) == 4
+
+
+def test_thesis_dimension_span_rule():
     for span in (260, 261, 262, 263):
         assert [2 * points_for_span(span, s) for s in (5, 15, 24)] == [106, 36, 22]
     assert 2 * points_for_span(235, 10) == 48

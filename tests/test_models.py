@@ -86,10 +86,14 @@ def test_sklearn_api_pipeline_and_gridsearch():
     assert est.predict(X).shape == (200, 2)
     pipe = make_pipeline(get_config(2), epochs=2)
     assert pipe.fit(X, y).predict(X[:5]).shape == (5, 2)
-    gs = GridSearchCV(DenseForceRegressor(layers=(8, 2), epochs=2), {"learning_rate": [1e-3, 1e-2]},
+    # a learning rate that cannot learn in 10 epochs, listed first (a tie would pick it): the
+    # search must see that the other one learns, i.e. set_params must reach the network
+    gs = GridSearchCV(DenseForceRegressor(layers=(8, 2), epochs=10), {"learning_rate": [1e-9, 1e-2]},
                       cv=2, scoring="neg_mean_absolute_error")
     gs.fit(X, y)
-    assert gs.best_params_["learning_rate"] in (1e-3, 1e-2)
+    assert gs.best_params_["learning_rate"] == 1e-2
+    scores = gs.cv_results_["mean_test_score"]
+    assert scores[1] > scores[0] + 0.01, scores  # MAE lower by more than 0.01 (y spans ~0.2)
     with pytest.raises(ValueError, match="early_stopping needs validation_data"):
         DenseForceRegressor(layers=(8, 2), epochs=1, early_stopping=True).fit(X, y)
 
