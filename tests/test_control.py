@@ -79,3 +79,30 @@ def test_frame_rate_loop_tracks_the_sinusoids_better_than_the_100ms_loop():
             rms[label, exp] = r.metrics["rms_error_true_N"]
     for exp in ("sine_0p5hz", "sine_1hz"):
         assert rms["33ms", exp] < 0.9 * rms["100ms", exp], rms
+
+
+def test_step_metrics_of_a_run_use_the_camera_rate_truth_not_the_ticks():
+    """A first-order rise (tau 0.08 s, 10-90 % in 0.176 s) logged at 100 ms ticks and at
+    30 frames/s: the run's rise time is the frame-rate one (within a frame), and the resolution
+    is stated; on the ticks it can only be a multiple of 0.1 s."""
+    from cflab.control.experiments import run_metrics
+    from cflab.control.loop import ControlResult
+
+    tau = 0.08
+
+    def f(t):
+        return 0.2 * (1 - np.exp(-np.asarray(t) / tau))
+
+    ticks = np.arange(0, 2.0001, 0.1)
+    frames = np.arange(0, 2.0001, 1 / 30)
+    cfg = {"pd": {"period_s": 0.1, "kp_pwm_per_N": 1.0, "kd_pwm_s_per_N": 0.0},
+           "heartbeat": None}
+    res = ControlResult("step_100ms", ticks, np.full(ticks.shape, 0.2), f(ticks), f(ticks),
+                        np.zeros(ticks.shape), cfg, 0, truth_t_s=frames, truth_f_N=f(frames))
+    m = run_metrics(res, step_reference(0.2, 2.0))
+    exact = tau * math.log(9)
+    assert m["step_resolution_s"] == pytest.approx(1 / 30)
+    assert abs(m["rise_time_s"] - exact) <= 1 / 30 + 1e-9, m["rise_time_s"]
+    # on the ticks: first tick >= 10 % is 0.1 s, first >= 90 % is 0.2 s
+    assert m["rise_time_ticks_s"] == pytest.approx(0.1)
+    assert abs(m["rise_time_ticks_s"] - exact) > 1 / 30

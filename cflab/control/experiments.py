@@ -7,7 +7,11 @@ simulator moves the surface (``HEARTBEAT``: 1 mm zero-to-peak at 1.2 Hz, 72 beat
 Metrics per run (:func:`run_metrics`), against the true force (twin) and against the estimate:
 RMS error ± std of ``|error|`` (the thesis's "0.01 ± 0.01 N"), and for steps the 10–90 % rise
 time, overshoot and 5 % settling time (:func:`cflab.control.metrics.step_metrics`, i.e.
-:func:`control.step_info`).
+:func:`control.step_info`). The step metrics of the true force are measured on the finest
+record the run has: on the twin the true |F| at every camera frame (30 frames/s: resolution
+1/30 s, ``step_resolution_s``), not the controller ticks (100 ms: a rise time there can only be
+a multiple of 0.1 s; kept as ``rise_time_ticks_s`` for comparison); on hardware, without a
+truth, the ticks. The estimate exists only at the ticks, so its step metrics are on the ticks.
 
 Gain tuning (:func:`tune_gains`) — repeatable, no hand editing: a log-spaced grid over
 ``(Kp, Kd)`` evaluated on the fast surrogate twin (``ManipulatorConfig(render=False)``: same
@@ -94,10 +98,23 @@ def run_metrics(res: ControlResult, reference: Reference) -> dict:
          "wall_s": res.wall_s}
     if reference.kind == "step":
         f = reference.params["force_N"]
-        st_true = step_metrics(res.t_s[ok], res.f_true_N[ok], f)
-        st_est = step_metrics(res.t_s[ok], res.f_estimated_N[ok], f)
+        t_step = float(reference.params.get("t_step_s", 0.0))
+        period = float(res.config["pd"]["period_s"])
+        if res.truth_t_s.size > 1:  # twin: the true |F| at every camera frame (the finest record)
+            tt, ft = res.truth_t_s, res.truth_f_N
+            keep = np.ones(tt.shape, bool) if res.t_stop_s is None else tt <= res.t_stop_s + 1e-9
+            st_true = step_metrics(tt[keep], ft[keep], f, t_step_s=t_step)
+            resolution, record = float(np.median(np.diff(tt))), "camera frames (true |F|)"
+        else:  # hardware: no truth; the ticks are all there is
+            st_true = step_metrics(res.t_s[ok], res.f_true_N[ok], f, t_step_s=t_step)
+            resolution, record = period, "controller ticks"
+        st_ticks = step_metrics(res.t_s[ok], res.f_true_N[ok], f, t_step_s=t_step)
+        st_est = step_metrics(res.t_s[ok], res.f_estimated_N[ok], f, t_step_s=t_step)
         m.update({"overshoot_N": st_true["overshoot_N"], "rise_time_s": st_true["rise_time_s"],
                   "settling_time_s": st_true["settling_time_s"],
+                  "step_resolution_s": resolution, "step_record": record,
+                  "rise_time_ticks_s": st_ticks["rise_time_s"],
+                  "overshoot_ticks_N": st_ticks["overshoot_N"],
                   "overshoot_estimated_N": st_est["overshoot_N"],
                   "rise_time_estimated_s": st_est["rise_time_s"],
                   "settling_time_estimated_s": st_est["settling_time_s"]})
