@@ -4,6 +4,13 @@ Each notebook records its rows in a fragment ``figures/report/<notebook>.json`` 
 :class:`ReportSection`; :func:`write_report` assembles all fragments, in notebook order, into
 ``figures/REPORT.md``. Thesis values are always labelled as quoted from the thesis; our values
 are whatever the code computed in that run.
+
+Every number row says how "ours" came about (:data:`BASES`): ``measured`` (the run computed
+it and it could have come out otherwise), ``by construction`` (it equals the thesis's because
+the twin was built or placed to give it, e.g. the calibration of a camera the twin renders with
+the thesis's intrinsics) or ``input`` (a configuration value the run was given, e.g. the number
+of samples). A row beside a thesis value (its ``thesis_quoted`` says ``(quoted)``) must state
+its basis; other rows default to ``measured``.
 """
 
 from __future__ import annotations
@@ -17,7 +24,10 @@ from pathlib import Path
 from . import __version__
 from ._io import atomic_write_text
 
-__all__ = ["ReportSection", "write_report"]
+__all__ = ["ReportSection", "write_report", "BASES"]
+
+#: How a reported number came about (see the module notes).
+BASES = ("measured", "by construction", "input")
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +46,7 @@ class _Number:
     ours: str
     thesis_quoted: str
     note: str = ""
+    basis: str = "measured"
 
 
 @dataclass
@@ -75,9 +86,22 @@ class ReportSection:
         self.figures.append(_Figure(thesis_ref, str(rel), caption))
 
     def number(self, thesis_ref: str, quantity: str, ours: str, thesis_quoted: str = "–",
-               note: str = "") -> None:
-        """Record a headline number: ours beside the value quoted from the thesis (as text)."""
-        self.numbers.append(_Number(thesis_ref, quantity, str(ours), str(thesis_quoted), note))
+               note: str = "", *, basis: str | None = None) -> None:
+        """Record a headline number: ours beside the value quoted from the thesis (as text).
+
+        ``basis`` is one of :data:`BASES`; it is required when ``thesis_quoted`` holds a thesis
+        value (contains ``(quoted)``), and defaults to ``measured`` otherwise.
+        """
+        if basis is None:
+            if "(quoted)" in str(thesis_quoted):
+                raise ValueError(f"report row {quantity!r} stands beside a thesis value "
+                                 f"({thesis_quoted}): say basis='measured', 'by construction' "
+                                 "or 'input'")
+            basis = "measured"
+        if basis not in BASES:
+            raise ValueError(f"report row {quantity!r}: basis must be one of {BASES}, got {basis!r}")
+        self.numbers.append(_Number(thesis_ref, quantity, str(ours), str(thesis_quoted), note,
+                                    basis))
 
     def note(self, text: str) -> None:
         """A free-text remark (e.g. which thesis findings hold on our data)."""
@@ -117,6 +141,11 @@ def write_report(figures_dir: str | Path = "figures") -> Path:
         "comparison; every other number was computed by this run. Sections run on the digital "
         "twin are twin results, not bench measurements.",
         "",
+        "The *basis* column says how each of our numbers came about: **measured** (computed by "
+        "the run; it could have come out otherwise), **by construction** (it agrees with the "
+        "thesis because the twin was built or placed to produce it, so the agreement is not "
+        "evidence) or **input** (a configuration value the run was given, not a result).",
+        "",
     ]
     if not frags:
         lines.append("_No notebook has recorded results yet._")
@@ -135,10 +164,11 @@ def write_report(figures_dir: str | Path = "figures") -> Path:
                       f"{_cell(f['caption'])} |" for f in d["figures"]]
             lines.append("")
         if d["numbers"]:
-            lines += ["| thesis ref | quantity | ours | thesis (quoted) | note |",
-                      "|---|---|---|---|---|"]
+            lines += ["| thesis ref | quantity | ours | thesis (quoted) | basis | note |",
+                      "|---|---|---|---|---|---|"]
             lines += [f"| {_cell(n['thesis_ref'])} | {_cell(n['quantity'])} | {_cell(n['ours'])} | "
-                      f"{_cell(n['thesis_quoted'])} | {_cell(n['note'])} |" for n in d["numbers"]]
+                      f"{_cell(n['thesis_quoted'])} | {_cell(n.get('basis', 'measured'))} | "
+                      f"{_cell(n['note'])} |" for n in d["numbers"]]
             lines.append("")
         for note in d["notes"]:
             lines += [note, ""]

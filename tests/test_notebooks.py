@@ -54,11 +54,27 @@ def test_report_assembles_fragments(notebook_workspace, tmp_path):
     from cflab.report import ReportSection
 
     s = ReportSection("99_demo", "Demo", tmp_path, backend="twin", quick=False)
-    s.number("Table 9.9", "MAE (N)", "0.0123", "0.012", "demo row")
+    s.number("Table 9.9", "MAE (N)", "0.0123", "0.012 (quoted)", "demo row", basis="measured")
+    s.number("Table 9.9", "feature dim", "36", "36 (quoted)", basis="by construction")
+    s.number("—", "samples", "80", "–", basis="input")
     s.save()
     text = write_report(tmp_path).read_text()
-    assert "| Table 9.9 | MAE (N) | 0.0123 | 0.012 | demo row |" in text
+    assert "| Table 9.9 | MAE (N) | 0.0123 | 0.012 (quoted) | measured | demo row |" in text
+    assert "| Table 9.9 | feature dim | 36 | 36 (quoted) | by construction |  |" in text
+    assert "| — | samples | 80 | – | input |  |" in text
     assert "thesis (quoted)" in text and "digital twin" in text
+
+
+def test_report_rows_beside_a_thesis_value_state_their_basis(tmp_path):
+    from cflab.report import ReportSection
+
+    s = ReportSection("97_basis", "Basis", tmp_path)
+    with pytest.raises(ValueError, match="beside a thesis value"):
+        s.number("Fig 4.7", "rise (s)", "0.17", "0.2 (quoted)")
+    with pytest.raises(ValueError, match="basis must be one of"):
+        s.number("Fig 4.7", "rise (s)", "0.17", "0.2 (quoted)", basis="agrees")
+    s.number("—", "wall time (s)", "3.0")
+    assert s.numbers[-1].basis == "measured"
 
 
 def test_failing_notebook_fails(tmp_path):
@@ -74,4 +90,4 @@ def test_report_escapes_pipes(tmp_path):
     s = ReportSection("98_pipes", "Pipes", tmp_path)
     s.number("—", "max |F| (N)", "0.1", "–")
     s.save()
-    assert "| — | max \\|F\\| (N) | 0.1 | – |  |" in write_report(tmp_path).read_text()
+    assert "| — | max \\|F\\| (N) | 0.1 | – | measured |  |" in write_report(tmp_path).read_text()
