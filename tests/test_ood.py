@@ -71,3 +71,12 @@ def test_loop_treats_ood_like_lost_vision():
     res = run_loop(rig, FlaggingEstimator(), step_reference(0.2, 2.0),
                    safety=SafetyConfig(ood_guard=False))
     assert res.stop_reason == "completed"
+    # the guard's verdicts are still recorded on every tick: frames exposed from 1 s on are
+    # delivered one frame (1/30 s) later, so the ticks from 1.1 s on are flagged
+    assert res.ood_flagged.size == res.t_s.size
+    np.testing.assert_array_equal(res.ood_flagged, res.ood_t_s >= 1.1 - 1e-9)
+    from cflab.control.experiments import run_metrics
+
+    m = run_metrics(res, step_reference(0.2, 2.0))
+    assert m["ood_flag_rate"] == pytest.approx(res.ood_flagged.mean())
+    assert m["ood_longest_flagged_run"] == int(res.ood_flagged.sum())  # one run, to the end

@@ -96,6 +96,14 @@ def run_metrics(res: ControlResult, reference: Reference) -> dict:
          if ok.any() else float("nan"),
          "max_true_N": float(np.nanmax(res.truth_f_N)) if res.truth_f_N.size else float("nan"),
          "wall_s": res.wall_s}
+    if res.ood_flagged.size:  # the estimator's guard scored every tick (acting on it or not)
+        fl = res.ood_flagged.astype(bool)
+        longest, cur = 0, 0
+        for v in fl:
+            cur = cur + 1 if v else 0
+            longest = max(longest, cur)
+        m.update({"ood_flag_rate": float(fl.mean()), "ood_longest_flagged_run": int(longest),
+                  "ood_ticks": int(fl.size)})
     if reference.kind == "step":
         f = reference.params["force_N"]
         t_step = float(reference.params.get("t_step_s", 0.0))

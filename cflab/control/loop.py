@@ -179,6 +179,10 @@ class ControlResult:
         Wall time of the run.
     iteration_s : ndarray
         Wall time of each tick's estimator + controller work.
+    ood_t_s, ood_score_px, ood_flagged : ndarray
+        When the estimator has an OOD guard: its score and flag on every tick's frame (time
+        from the start), recorded whether or not ``SafetyConfig.ood_guard`` lets it stop the
+        run; empty without a guard.
     """
 
     name: str
@@ -196,6 +200,9 @@ class ControlResult:
     wall_s: float = 0.0
     iteration_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     metrics: dict = field(default_factory=dict)
+    ood_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    ood_score_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    ood_flagged: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
 
     @property
     def controlled(self) -> np.ndarray:
@@ -302,8 +309,10 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
 
         bar = tqdm(total=n, desc=name, unit="tick", leave=False)
     have_estimate = True
-    guarded = (safety.ood_guard and getattr(estimator, "ood", None) is not None
-               and hasattr(estimator, "predict_with_ood"))
+    has_guard = (getattr(estimator, "ood", None) is not None
+                 and hasattr(estimator, "predict_with_ood"))
+    guarded = safety.ood_guard and has_guard  # the guard may stop the run
+    ood_log: list[tuple[float, float, bool]] = []  # (t, score, flagged) of every tick's frame
     ood_run = 0
     try:
         for i in range(n):
@@ -339,9 +348,11 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
                 rows.append((t_rel, f_des, np.nan, f_true, 0.0))
                 break
             try:
-                if guarded:
+                if has_guard:
                     f_xy, flagged, _score = estimator.predict_with_ood(frame)
                     f_xy = np.asarray(f_xy, float)
+                    ood_log.append((t_rel, float(_score), bool(flagged)))
+                    flagged = flagged and guarded
                 else:
                     f_xy, flagged = np.asarray(estimator.predict(frame), float), False
                 f_est = float(np.hypot(f_xy[0], f_xy[1]))
@@ -417,9 +428,11 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
            "rig": asdict(rig.config) if getattr(rig, "config", None) is not None
            and hasattr(rig.config, "__dataclass_fields__") else None,
            "backend": getattr(rig, "backend", "?")}
+    ood = np.array(ood_log, float).reshape(-1, 3)
     res = ControlResult(name, arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4], cfg,
                         int(seed), reason, t_stop, truth_t, truth_f, time.perf_counter() - wall0,
-                        np.asarray(iters))
+                        np.asarray(iters), ood_t_s=ood[:, 0], ood_score_px=ood[:, 1],
+                        ood_flagged=ood[:, 2].astype(bool))
     if reason != "completed":
         log.warning("%s: stopped by %s at t=%.3f s", name, reason, t_stop)
     return res
