@@ -93,7 +93,7 @@ class ReportSection:
         value (contains ``(quoted)``), and defaults to ``measured`` otherwise.
         """
         if basis is None:
-            if "(quoted)" in str(thesis_quoted):
+            if "(quoted" in str(thesis_quoted):
                 raise ValueError(f"report row {quantity!r} stands beside a thesis value "
                                  f"({thesis_quoted}): say basis='measured', 'by construction' "
                                  "or 'input'")

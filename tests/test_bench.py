@@ -157,6 +157,21 @@ def test_notebook_02_runs_on_the_virtual_bench(vbench, tmp_path):
     assert (tmp_path / "f" / "report" / "02_data_acquisition.json").exists()
 
 
+@pytest.mark.parametrize("board_ms", [300, 240])
+def test_watchdog_check_measures_the_board_not_the_configuration(vbench, board_ms):
+    """The bracket comes from the board's behaviour: with the emulated board's watchdog set to
+    240 ms behind the host's back (the host configured 300 ms), the measurement says 240."""
+    from cflab.hardware.bench import watchdog_check
+
+    with open_rig(vbench.rig_file, backend="hardware") as rig:
+        vbench.board.watchdog_ms = board_ms  # after the host's CFG
+        wd = watchdog_check(rig, pwm=60)
+    assert wd["watchdog_ms"] == 300 and wd["tripped"] and wd["pwm_after"] == 0
+    assert wd["silent_ms_hi"] - wd["silent_ms_lo"] <= 2.0
+    # the board trips >= board_ms after it received the PWM line; host scheduling adds a little
+    assert board_ms - 1.0 <= wd["silent_ms"] <= board_ms + 8.0, wd
+
+
 def test_notebook_08_bring_up_runs_on_the_virtual_bench(tmp_path):
     import json
 
@@ -168,7 +183,8 @@ def test_notebook_08_bring_up_runs_on_the_virtual_bench(tmp_path):
     assert frag["backend"] == "hardware" and frag["quick"] is True
     rows = {n["quantity"]: n["ours"] for n in frag["numbers"]}
     assert rows["firmware protocol version"] == "1" and rows["frame size (px)"] == "640x480"
-    assert rows["watchdog stops the motor"].startswith("yes")
+    wd = next(n for n in frag["numbers"] if n["quantity"].startswith("watchdog: last host line"))
+    assert 299.0 <= float(wd["ours"].split()[0]) <= 308.0, wd  # measured, emulated board at 300 ms
     assert (tmp_path / "f" / "fig_08_camera_frame.png").exists()
 
 

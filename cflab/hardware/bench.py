@@ -194,30 +194,72 @@ def open_bench_rig(config: RigConfig, *, base_dir: str | Path | None = None, see
     return rig
 
 
-def watchdog_check(rig: BenchRig, pwm: int = 60) -> dict:
-    """Show the firmware's motor watchdog: run the motor, go silent, see it stop.
+def watchdog_check(rig: BenchRig, pwm: int = 60, *, resolution_ms: float = 2.0,
+                   max_trials: int = 16, first_silent_factor: float = 1.5) -> dict:
+    """Measure the firmware's motor watchdog: the time from the last host line to duty 0.
 
-    Commands ``pwm``, checks it with ``PING``, then stops the host's keep-alive (as a hung host
-    would) and waits 1.5 watchdog periods; the firmware must have zeroed the duty and set flag
-    bit 2. The motor is stopped afterwards in any case. **Moves the insertion motor briefly.**
+    Any valid line resets the watchdog, so the host cannot watch the duty fall without
+    feeding it. It measures by trials instead: each trial commands ``pwm`` (the last line),
+    stays silent for a chosen interval (the keep-alive is stopped, as in a hung host), then
+    sends ``PING``, which reports the duty and the watchdog flag (bit 2): tripped means the
+    watchdog stopped the motor within that silent interval, not tripped means it had not yet.
+    The first trial is silent for ``first_silent_factor`` (1.5) watchdog periods (it must
+    trip), the second for half a period (it must not); then bisection until the bracket is at
+    most ``resolution_ms`` wide.
+    Silent intervals are measured on the host's monotonic clock between the calls that write
+    the ``PWM`` and the ``PING`` lines (the link's transmission delay is the same for both and
+    cancels). The motor is stopped after every trial. **Moves the insertion motor briefly**
+    (about 3 s in all).
 
     Returns
     -------
     dict
-        ``pwm_running``, ``pwm_after``, ``tripped`` (bool), ``watchdog_ms``.
+        ``pwm_running`` (duty read back right after the command), ``pwm_after`` and
+        ``tripped`` (after the first trial's ``first_silent_factor`` periods),
+        ``watchdog_ms`` (configured), ``silent_ms_lo`` (the
+        longest silence that did not trip), ``silent_ms_hi`` (the shortest that did),
+        ``silent_ms`` (their midpoint: the measured time from the last host line to duty 0),
+        ``trials`` (list of ``(silent_ms, tripped)``).
     """
     link = rig.link
-    wd_ms = link.config.watchdog_ms
+    wd_ms = float(link.config.watchdog_ms)
+
+    def trial(silent_ms: float) -> tuple[float, bool, int]:
+        try:
+            t0 = time.monotonic()
+            rig.motor.set_pwm(pwm)  # the last line before the silence
+            link._stop_keepalive()  # the host "hangs": no command reaches the board any more
+            time.sleep(max(0.0, t0 + silent_ms / 1000.0 - time.monotonic()))
+            t1 = time.monotonic()
+            _, pwm_now, flags = link.ping()
+        finally:
+            rig.motor.stop()
+        return (t1 - t0) * 1e3, bool(flags & 4), pwm_now
+
+    rig.motor.set_pwm(pwm)
     try:
-        rig.motor.set_pwm(pwm)
         _, pwm_running, _ = link.ping()
-        link._stop_keepalive()  # the host "hangs": no command reaches the board any more
-        time.sleep(1.5 * wd_ms / 1000.0)
-        _, pwm_after, flags = link.ping()
     finally:
         rig.motor.stop()
-    return {"pwm_running": pwm_running, "pwm_after": pwm_after, "tripped": bool(flags & 4),
-            "watchdog_ms": wd_ms}
+    trials = []
+    silent, tripped, pwm_after = trial(first_silent_factor * wd_ms)
+    trials.append((silent, tripped))
+    lo, hi = float("nan"), (silent if tripped else float("nan"))
+    if tripped:
+        silent, t, _ = trial(0.5 * wd_ms)
+        trials.append((silent, t))
+        if not t:
+            lo = silent
+            while hi - lo > resolution_ms and len(trials) < max_trials:
+                silent, t, _ = trial(0.5 * (lo + hi))
+                trials.append((silent, t))
+                if t:
+                    hi = min(hi, silent)
+                else:
+                    lo = max(lo, silent)
+    return {"pwm_running": pwm_running, "pwm_after": pwm_after, "tripped": tripped,
+            "watchdog_ms": int(wd_ms), "silent_ms_lo": lo, "silent_ms_hi": hi,
+            "silent_ms": 0.5 * (lo + hi), "trials": trials}
 
 
 def render_twin_video(path: str | Path, n_frames: int = 60, microsteps_per_frame: int = 3,

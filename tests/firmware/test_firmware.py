@@ -293,6 +293,47 @@ def test_heartbeat_oscillates_and_returns_to_rest(sim_board):
         link.close()
 
 
+def test_watchdog_check_brackets_the_firmware_stop(sim_board):
+    """``bench.watchdog_check`` (notebook 08) infers the watchdog time from the host side only
+    (silent for a while, then one PING). Against the simulated board's own cycle-exact log:
+    each trial's verdict is what the firmware did, every stop came 300 ms after the last line,
+    and in the board's time base the bisection brackets it. (The host's wall-clock numbers are
+    compared only on the emulated board, tests/test_bench.py: simavr may run slower than real
+    time on a loaded machine.)"""
+    from types import SimpleNamespace
+
+    from cflab.hardware.bench import watchdog_check
+
+    link = _link(sim_board)
+    try:
+        i = sim_board.poll()
+        # first trial 4 periods long: simavr may run at half speed or less when the machine is busy
+        wd = watchdog_check(SimpleNamespace(link=link, motor=link.motor), pwm=150,
+                            first_silent_factor=4.0)
+        sim_board.poll()
+        rx = sim_board.lines(i, "RX")
+        stops = [c for c, d in sim_board.duty_changes(i) if d == 0]
+    finally:
+        link.close()
+    assert wd["tripped"] and wd["pwm_after"] == 0 and wd["pwm_running"] == 150, wd
+    # each PWM 150 line, the next line (the PING) and whether the duty fell to 0 in between
+    board = []
+    for k, e in enumerate(rx):
+        if b" PWM 150 " in e.value:
+            nxt = rx[k + 1]
+            assert b" PING" in nxt.value, nxt.value
+            stop = [c for c in stops if e.cycle < c < nxt.cycle]
+            board.append(((nxt.cycle - e.cycle) / CYCLES_PER_MS,
+                          (stop[0] - e.cycle) / CYCLES_PER_MS if stop else None))
+    board = board[1:]  # the first PWM/PING pair reads the running duty back, it is no trial
+    assert [t for _, t in wd["trials"]] == [b[1] is not None for b in board], (wd["trials"], board)
+    trips = [b[1] for b in board if b[1] is not None]
+    assert trips and all(300.0 <= t <= 302.0 for t in trips), trips
+    lo = max(s for s, t in board if t is None)
+    hi = min(s for s, t in board if t is not None)
+    assert lo < min(trips) <= hi, (lo, trips, hi)
+
+
 def test_watchdog_stops_motor_after_host_process_is_killed(sim_board, tmp_path):
     script = textwrap.dedent(f"""
         import sys, time
