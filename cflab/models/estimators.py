@@ -70,9 +70,9 @@ class DenseForceRegressor(RegressorMixin, BaseEstimator):
         Stop on the validation loss (patience ``patience``) and keep the best weights.
     patience : int
     random_state : int
-        Seeds Keras (weights, shuffling, dropout).
+        Seeds Keras (weights, dropout) and the per-epoch shuffling.
     verbose : int
-        Keras verbosity.
+        Log every epoch's losses (``logging`` at INFO) when > 0.
 
     Attributes
     ----------
@@ -113,23 +113,20 @@ class DenseForceRegressor(RegressorMixin, BaseEstimator):
         keras.utils.set_random_seed(int(self.random_state))
         model = build_network(X.shape[1], tuple(self.layers), batch_norm=self.batch_norm,
                               dropout=self.dropout, dropout_reading=self.dropout_reading)
-        model.compile(optimizer=keras.optimizers.Adam(self.learning_rate), loss=self.loss,
-                      steps_per_execution=16)
-        callbacks = []
+        optimizer = keras.optimizers.Adam(self.learning_rate)
+        model.compile(optimizer=optimizer, loss=self.loss)
         if validation_data is not None:
             validation_data = (np.asarray(validation_data[0], np.float32),
                                np.asarray(validation_data[1], np.float32))
-        if self.early_stopping:
-            if validation_data is None:
-                raise ValueError("early_stopping needs validation_data=(X_val, y_val)")
-            callbacks.append(keras.callbacks.EarlyStopping(
-                monitor="val_loss", patience=self.patience, restore_best_weights=True))
-        hist = model.fit(X, y, batch_size=self.batch_size, epochs=self.epochs,
-                         validation_data=validation_data, callbacks=callbacks,
-                         verbose=self.verbose, shuffle=True)
+        if self.early_stopping and validation_data is None:
+            raise ValueError("early_stopping needs validation_data=(X_val, y_val)")
+        self.history_ = _train(model, optimizer, X, y, validation_data, loss=self.loss,
+                               epochs=int(self.epochs), batch_size=int(self.batch_size),
+                               early_stopping=bool(self.early_stopping),
+                               patience=int(self.patience), seed=int(self.random_state),
+                               verbose=int(self.verbose))
         self.model_ = model
         self.net_ = NumpyNet.from_keras(model)
-        self.history_ = {k: [float(v) for v in vals] for k, vals in hist.history.items()}
         self.n_features_in_ = X.shape[1]
         return self
 
@@ -145,6 +142,80 @@ class DenseForceRegressor(RegressorMixin, BaseEstimator):
         """The same prediction through Keras (slow; for checking the numpy path)."""
         check_is_fitted(self, "model_")
         return np.asarray(self.model_.predict(np.asarray(X, np.float32), verbose=0), float)
+
+
+def _train(model, optimizer, X, y, validation_data, *, loss: str, epochs: int, batch_size: int,
+           early_stopping: bool, patience: int, seed: int, verbose: int = 0) -> dict:
+    """Mini-batch training, what ``keras.Model.fit`` does here, in one compiled epoch function.
+
+    Same procedure as ``fit(X, y, batch_size, epochs, shuffle=True, validation_data,
+    callbacks=[EarlyStopping("val_loss", patience, restore_best_weights=True)])``: every epoch
+    a fresh permutation of the training rows (seeded by ``seed``), batches of ``batch_size``
+    (the last one smaller), the loss averaged over the batch and both outputs, one Adam step per
+    batch (BN in training mode, dropout active); ``loss`` is the epoch's sample-weighted mean of
+    the batch losses, ``val_loss`` the loss on the validation rows in inference mode; early
+    stopping after ``patience`` epochs without a new lowest ``val_loss``, then the weights of
+    the best epoch are restored (Keras 3 restores them at the end of training in any case).
+    Keras's ``fit`` machinery (data adapters, metric trackers, callbacks) costs about 4x the
+    arithmetic for these small networks, so the epoch loop runs as one ``tf.function``.
+    """
+    import tensorflow as tf
+
+    n = len(X)
+    n_batches = -(-n // batch_size)
+    Xt, yt = tf.constant(X, tf.float32), tf.constant(y, tf.float32)
+    absolute = loss == "mae"
+
+    def batch_loss(pred, target):
+        d = pred - target
+        return tf.reduce_mean(tf.abs(d)) if absolute else tf.reduce_mean(tf.square(d))
+
+    variables = model.trainable_variables
+    optimizer.build(variables)
+
+    @tf.function
+    def run_epoch(perm):
+        total = tf.constant(0.0, tf.float32)
+        for i in tf.range(n_batches):
+            start = i * batch_size
+            idx = perm[start:tf.minimum(start + batch_size, n)]
+            xb, yb = tf.gather(Xt, idx), tf.gather(yt, idx)
+            with tf.GradientTape() as tape:
+                lb = batch_loss(model(xb, training=True), yb)
+            optimizer.apply_gradients(zip(tape.gradient(lb, variables), variables))
+            total += lb * tf.cast(tf.shape(idx)[0], tf.float32)
+        return total / n
+
+    val = None
+    if validation_data is not None:
+        Xv = tf.constant(validation_data[0], tf.float32)
+        yv = tf.constant(validation_data[1], tf.float32)
+
+        @tf.function
+        def val_loss():
+            return batch_loss(model(Xv, training=False), yv)
+
+        val = val_loss
+    rng = np.random.default_rng([seed, 16])
+    hist = {"loss": []} if val is None else {"loss": [], "val_loss": []}
+    best, best_weights, wait = None, None, 0
+    for epoch in range(epochs):
+        hist["loss"].append(float(run_epoch(tf.constant(rng.permutation(n), tf.int32))))
+        if val is not None:
+            hist["val_loss"].append(float(val()))
+        if verbose:
+            log.info("epoch %d/%d: %s", epoch + 1, epochs,
+                     ", ".join(f"{k} {v[-1]:.5f}" for k, v in hist.items()))
+        if early_stopping:
+            current = hist["val_loss"][-1]
+            wait += 1
+            if best is None or current < best:
+                best, best_weights, wait = current, model.get_weights(), 0
+            elif wait >= patience and epoch > 0:
+                break
+    if early_stopping and best_weights is not None:
+        model.set_weights(best_weights)
+    return hist
 
 
 def make_model(config: ModelConfig, *, random_state: int = 0, epochs: int | None = None,
