@@ -216,3 +216,113 @@ def test_table_runner_quick(small_dataset):
     assert np.all(np.isfinite(df[["mae_N", "mse_N2", "r2", "mae_true_N"]].to_numpy()))
     md = res.to_markdown()
     assert "thesis MAE (quoted)" in md and md.count("\n") == 4
+
+
+def test_table_runner_over_seeds_and_both_dropout_readings(small_dataset, tmp_path):
+    import pandas as pd
+
+    from cflab.features import features_from_dataset
+    from cflab.models.training import run_table_3_1_seeds
+    from cflab.models.workflow import feature_settings_for
+
+    rows = [get_config(2), get_config(5), get_config(9)]
+    fs = {15: features_from_dataset(small_dataset, feature_settings_for(rows[0]), cache_dir=None,
+                                    progress=False)}
+    sw = run_table_3_1_seeds(fs, N, [0, 1], configs=rows, epochs=2, n_jobs=2)
+    assert sorted(sw.runs) == [(0, "drop"), (0, "keep"), (1, "drop"), (1, "keep")]
+    assert [r.config.no for r in sw.runs[0, "drop"].rows] == [5]  # only the dropout row
+    # each seed its own split
+    assert not np.array_equal(sw.row(2, 0).split.test, sw.row(2, 1).split.test)
+    df = sw.to_pandas()
+    assert df[["no", "dropout_reading"]].values.tolist() == [[2, "keep"], [5, "keep"], [9, "keep"],
+                                                             [5, "drop"]]
+    old_columns = ["no", "method", "configuration", "layers", "skip_px", "feature_dim",
+                   "thesis_feature_dim", "mae_N", "mse_N2", "r2", "thesis_mae_N", "thesis_mse_N2",
+                   "thesis_r2", "train_s", "epochs_run", "notes", "mae_true_N", "r2_true"]
+    assert df.columns.tolist()[:len(old_columns)] == old_columns
+    assert {"mae_N_std", "mse_N2_std", "r2_std", "n_seeds", "dropout_reading"} <= set(df.columns)
+    r2 = df.iloc[0]
+    np.testing.assert_allclose(r2["mae_N"], sw.values(2).mean())
+    np.testing.assert_allclose(r2["mae_N_std"], sw.values(2).std(ddof=1))
+    csv, md = sw.save(tmp_path)
+    assert pd.read_csv(csv).columns.tolist() == df.columns.tolist()
+    assert len(pd.read_csv(tmp_path / "table_3_1_seeds.csv")) == 2 * 4
+    assert "Dropout(0.1)" in md.read_text() and "mean ± std" in md.read_text()
+
+
+def _fake_sweep(values: dict, seeds=(0, 1, 2, 3, 4)):
+    """A Table31Sweep whose rows have the given per-seed test metrics:
+    ``values[(no, reading)] = {"mae_N": [...], "r2": [...]}``."""
+    from cflab.models.splits import make_split
+    from cflab.models.training import Table31Result, Table31Sweep, TrainedModel
+
+    runs = {}
+    for i, s in enumerate(seeds):
+        for reading in ("keep", "drop"):
+            rows = []
+            for (no, rd), v in values.items():
+                if rd != reading:
+                    continue
+                m = {k: {"mean": vals[i], "fx": vals[i], "fy": vals[i]} for k, vals in v.items()}
+                m.setdefault("mse_N2", {"mean": 0.0})
+                rows.append(TrainedModel(get_config(no), None, make_split(50, s), m, None, {},
+                                         np.zeros((1, 2)), np.zeros((1, 2)), None, 0.0, s))
+            if rows:
+                runs[s, reading] = Table31Result(rows, s, None)
+    return Table31Sweep(runs, list(seeds), None)
+
+
+def test_verdict_rules_hold_fail_and_stay_unresolved():
+    from cflab.models.training import table_3_1_verdicts
+
+    def verdicts(values):
+        return {v["key"]: v["verdict"] for v in table_3_1_verdicts(_fake_sweep(values))}
+
+    base = {(2, "keep"): {"mae_N": [0.020, 0.021, 0.019, 0.020, 0.022],
+                          "r2": [0.98, 0.97, 0.98, 0.99, 0.98]}}
+    # 1. shallow ANN: clearly better / clearly worse / within the scatter
+    better = {**base, (1, "keep"): {"mae_N": [0.025, 0.027, 0.024, 0.026, 0.028], "r2": [0.9] * 5}}
+    worse = {**base, (1, "keep"): {"mae_N": [0.015, 0.016, 0.014, 0.015, 0.017], "r2": [0.9] * 5}}
+    mixed = {**base, (1, "keep"): {"mae_N": [0.024, 0.017, 0.022, 0.016, 0.023], "r2": [0.9] * 5}}
+    assert verdicts(better)["shallow_ann"] == "HOLDS"
+    assert verdicts(worse)["shallow_ann"] == "DOES NOT HOLD"
+    assert verdicts(mixed)["shallow_ann"] == "NOT RESOLVED"
+    # 2. dropout: R² far below half the plain ANN's / one row converging / one row unresolved
+    low = {"mae_N": [0.05] * 5, "r2": [0.20, 0.25, 0.18, 0.30, 0.22]}
+    high = {"mae_N": [0.03] * 5, "r2": [0.90, 0.92, 0.88, 0.91, 0.93]}
+    near = {"mae_N": [0.04] * 5, "r2": [0.30, 0.70, 0.45, 0.60, 0.40]}
+    assert verdicts({**base, (5, "keep"): low, (7, "keep"): low})["dropout_keep"] == "HOLDS"
+    assert verdicts({**base, (5, "keep"): low, (7, "keep"): high})["dropout_keep"] == "DOES NOT HOLD"
+    assert verdicts({**base, (5, "keep"): low, (7, "keep"): near})["dropout_keep"] == "NOT RESOLVED"
+    v = verdicts({**base, (5, "keep"): low, (7, "keep"): low, (5, "drop"): high, (7, "drop"): high})
+    assert v["dropout_keep"] == "HOLDS" and v["dropout_drop"] == "DOES NOT HOLD"
+    # 3. SVR: R² rising at both steps / falling at one / rising by less than the scatter
+    def svr(r8, r9, r10):
+        return {(k, "keep"): {"mae_N": [0.002] * 5, "r2": r} for k, r in ((8, r8), (9, r9), (10, r10))}
+    up = svr([0.90, 0.91, 0.89, 0.90, 0.92], [0.93, 0.94, 0.92, 0.93, 0.95], [0.97, 0.98, 0.96, 0.97, 0.99])
+    down = svr([0.90, 0.91, 0.89, 0.90, 0.92], [0.93, 0.94, 0.92, 0.93, 0.95], [0.91, 0.92, 0.90, 0.91, 0.93])
+    flat = svr([0.9980, 0.9982, 0.9979, 0.9981, 0.9983], [0.9981, 0.9981, 0.9982, 0.9980, 0.9982],
+               [0.9982, 0.9980, 0.9983, 0.9981, 0.9981])
+    assert verdicts(up)["svr_dimension"] == "HOLDS"
+    assert verdicts(down)["svr_dimension"] == "DOES NOT HOLD"
+    assert verdicts(flat)["svr_dimension"] == "NOT RESOLVED"
+    # one seed: nothing can be resolved
+    from cflab.models.training import table_3_1_verdicts as tv
+
+    one = tv(_fake_sweep(better, seeds=(0,)))
+    assert [x["verdict"] for x in one] == ["NOT RESOLVED"]
+
+
+def test_notebook_04_states_the_rules_before_the_run():
+    import nbformat
+
+    from cflab.models.training import FINDING_RULES
+
+    from .conftest import REPO
+
+    cells = nbformat.read(REPO / "notebooks" / "04_force_models_table_3_1.ipynb", as_version=4).cells
+    i_rules = next(i for i, c in enumerate(cells) if c.cell_type == "markdown" and "fixed before the run" in c.source)
+    i_run = next(i for i, c in enumerate(cells) if "run_table_3_1_seeds(" in c.source and c.cell_type == "code")
+    assert i_rules < i_run
+    for key, words, rule in FINDING_RULES:
+        assert words in cells[i_rules].source and rule in cells[i_rules].source, key

@@ -27,7 +27,9 @@ from .estimators import make_pipeline
 from .metrics import force_metrics
 from .splits import Split
 
-__all__ = ["TrainedModel", "train_config", "Table31Result", "run_table_3_1", "table_3_1_findings"]
+__all__ = ["TrainedModel", "train_config", "Table31Result", "run_table_3_1", "table_3_1_findings",
+           "Table31Sweep", "run_table_3_1_seeds", "table_3_1_verdicts", "FINDING_RULES",
+           "DROPOUT_ROWS"]
 
 log = logging.getLogger(__name__)
 
@@ -224,42 +226,310 @@ def run_table_3_1(feature_sets: dict, split: Split, *, configs=TABLE_3_1, epochs
 
 
 def table_3_1_findings(result: Table31Result) -> list[str]:
-    """The thesis's three findings, each checked against our numbers (text for the notebook).
+    """The thesis's findings checked by :data:`FINDING_RULES` on a single run.
 
-    1. the shallow ANN (row 2) matches or beats the 9-layer DNN (row 1);
-    2. the dropout variants (rows 5, 7) fail to converge (R² far below the plain ANN's);
-    3. the linear SVR improves with feature dimension (rows 8 → 9 → 10: 22 → 36 → 106).
+    One seed gives no uncertainty, so every finding comes out NOT RESOLVED; use
+    :func:`run_table_3_1_seeds` and :func:`table_3_1_verdicts` (notebook 04) for verdicts.
     """
-    df = result.to_pandas().set_index("no")
+    sweep = Table31Sweep({(result.seed, "keep"): result}, [result.seed], result.epochs,
+                         result.dataset_fingerprint)
+    return [v["text"] for v in table_3_1_verdicts(sweep)]
+
+
+# ------------------------------------------------------------------ Table 3.1 over seeds
+#: Rows with dropout: also run with the other reading of the thesis's "r = 0.1".
+DROPOUT_ROWS = (5, 7)
+#: One-sided significance level of the findings' paired tests.
+ALPHA = 0.05
+#: The thesis's findings, in its own words (§3.4), and the rule each is checked by. Written
+#: before any run (notebook 04 shows this text above the training cell); see
+#: :func:`table_3_1_verdicts`.
+FINDING_RULES = (
+    ("shallow_ann",
+     "“The second configuration has a shallow architecture … This NN showed a better accuracy "
+     "whereas the parameters was considerably decreased.”",
+     "Row 2 (ANN [128, 64, 2]) has a lower test MAE than row 1 (9-layer DNN): per seed "
+     "d = MAE(1) − MAE(2); HOLDS if d > 0 by a one-sided paired t-test at p < 0.05, DOES NOT "
+     "HOLD if d < 0 by the same test, otherwise NOT RESOLVED."),
+    ("dropout",
+     "“The dropout layer prevent the model from reaching to the convergence point.” (rows 5, 7: "
+     "R² 0.218 and 0.328 against 0.986 for the plain ANN, quoted)",
+     "'Does not converge' = test R² below half the plain ANN's (the thesis's failed rows reach "
+     "a third of it, all its other rows more than 0.9 of it): per seed and dropout row "
+     "d = ½·R²(2) − R²(row); a row FAILS TO CONVERGE if d > 0 by a one-sided paired t-test at "
+     "p < 0.05 and CONVERGES if d < 0 by the same test. HOLDS if rows 5 and 7 both fail to "
+     "converge, DOES NOT HOLD if either converges, otherwise NOT RESOLVED. Checked separately "
+     "for both readings of 'r = 0.1': Dropout(0.9) (r the keep probability) and Dropout(0.1)."),
+    ("svr_dimension",
+     "“The SVR showed a better regression's performance on the dataset with higher "
+     "dimensions.” (rows 8, 9, 10: 22, 36, 106 features; the thesis's R² 0.913 < 0.9449 < "
+     "0.982 and MSE fall with the dimension, its MAE does not: 0.025, 0.028, 0.024, quoted)",
+     "Test R² rises at each step 22 → 36 → 106: per seed d₁ = R²(9) − R²(8) and "
+     "d₂ = R²(10) − R²(9); HOLDS if both are > 0 by one-sided paired t-tests at p < 0.05, DOES "
+     "NOT HOLD if either is < 0 by the same test, otherwise NOT RESOLVED."),
+)
+
+
+def _p_positive(d) -> float:
+    """One-sided p-value of ``mean(d) > 0`` (paired t-test on the per-seed differences ``d``)."""
+    from scipy import stats
+
+    d = np.asarray(d, float)
+    if d.size < 2:
+        return float("nan")
+    if np.all(d == d[0]):  # no spread: the t statistic is undefined
+        return 0.0 if d[0] > 0 else 1.0
+    with warnings.catch_warnings():  # near-identical differences: scipy warns, the p is still right
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return float(stats.ttest_1samp(d, 0.0, alternative="greater").pvalue)
+
+
+@dataclass
+class Table31Sweep:
+    """Table 3.1 over several seeds (each a new split and a new initialisation) and both dropout
+    readings for the dropout rows.
+
+    Attributes
+    ----------
+    runs : dict
+        ``(seed, reading) -> Table31Result``; reading ``"keep"`` holds all rows, ``"drop"``
+        the :data:`DROPOUT_ROWS`.
+    seeds : list of int
+    epochs : int or None
+    dataset_fingerprint : str
+    wall_s : float
+        Wall time of the whole sweep.
+    n_jobs : int
+    """
+
+    runs: dict
+    seeds: list
+    epochs: int | None
+    dataset_fingerprint: str = ""
+    wall_s: float = 0.0
+    n_jobs: int = 1
+
+    def row(self, no: int, seed: int | None = None, reading: str = "keep") -> TrainedModel:
+        """One trained row (default: the first seed)."""
+        seed = self.seeds[0] if seed is None else seed
+        return self.runs[seed, reading].row(no)
+
+    def values(self, no: int, metric: str = "mae_N", reading: str = "keep",
+               truth: bool = False) -> np.ndarray:
+        """``metric`` (``mae_N``, ``mse_N2``, ``r2``; test split, mean of the two axes) of row
+        ``no`` for every seed, against the measured labels (or the twin's truth)."""
+        out = []
+        for s in self.seeds:
+            r = self.runs[s, reading].row(no)
+            m = r.metrics_true if truth else r.metrics
+            out.append(np.nan if m is None else m[metric]["mean"])
+        return np.asarray(out, float)
+
+    def seeds_pandas(self):
+        """One record per (seed, reading, row): the per-seed numbers behind the means."""
+        import pandas as pd
+
+        frames = []
+        for (s, reading), res in sorted(self.runs.items()):
+            df = res.to_pandas()
+            df.insert(0, "dropout_reading", reading)
+            df.insert(0, "seed", s)
+            frames.append(df)
+        return pd.concat(frames, ignore_index=True)
+
+    def to_pandas(self):
+        """One row per configuration (10 with ``keep``, plus the dropout rows with ``drop``):
+        the columns of :meth:`Table31Result.to_pandas` with our metrics as the mean over the
+        seeds, plus their standard deviations (``*_std``, ddof 1), ``n_seeds`` and
+        ``dropout_reading``."""
+        import pandas as pd
+
+        long = self.seeds_pandas()
+        metric_cols = [c for c in ("mae_N", "mse_N2", "r2", "mae_true_N", "r2_true", "train_s")
+                       if c in long.columns]
+        recs = []
+        for (reading, no), g in long.groupby(["dropout_reading", "no"], sort=False):
+            first = g.iloc[0]
+            rec = {c: first[c] for c in long.columns
+                   if c not in ("seed", "dropout_reading", "notes", *metric_cols)}
+            for c in metric_cols:
+                rec[c] = float(g[c].mean())
+            for c in metric_cols:
+                if c != "train_s":
+                    rec[f"{c}_std"] = float(g[c].std(ddof=1)) if len(g) > 1 else float("nan")
+            rec["epochs_run"] = float(g["epochs_run"].mean()) if g["epochs_run"].notna().any() else None
+            rec["notes"] = "; ".join(sorted({n for n in g["notes"] if n}))
+            rec["n_seeds"] = int(len(g))
+            rec["dropout_reading"] = reading
+            recs.append(rec)
+        df = pd.DataFrame.from_records(recs)
+        order = ["no", "method", "configuration", "layers", "skip_px", "feature_dim",
+                 "thesis_feature_dim", "mae_N", "mse_N2", "r2", "thesis_mae_N", "thesis_mse_N2",
+                 "thesis_r2", "train_s", "epochs_run", "notes"]
+        order += [c for c in ("mae_true_N", "r2_true") if c in df.columns]
+        order += [c for c in df.columns if c not in order]
+        return df[order].sort_values(["dropout_reading", "no"], ascending=[False, True],
+                                     ignore_index=True)
+
+    def to_markdown(self) -> str:
+        """Mean ± std over the seeds beside the thesis's values (labelled as quoted)."""
+        df = self.to_pandas()
+
+        def pm(r, c, fmt):
+            s = r.get(f"{c}_std", float("nan"))
+            return f"{r[c]:{fmt}} ± {s:{fmt}}" if s == s else f"{r[c]:{fmt}}"
+
+        head = ("| No. | method | configuration | dropout reading | feature dim | skip | MAE (N) "
+                "| MSE (N²) | R² | MAE vs truth (N) | thesis MAE (quoted) | thesis MSE (quoted) "
+                "| thesis R² (quoted) |\n|" + "---|" * 13)
+        lines = [head]
+        for _, r in df.iterrows():
+            reading = "–" if r["no"] not in DROPOUT_ROWS else (
+                "Dropout(0.9)" if r["dropout_reading"] == "keep" else "Dropout(0.1)")
+            truth = pm(r, "mae_true_N", ".4f") if "mae_true_N" in r else "–"
+            lines.append(
+                f"| {r['no']} | {r['method']} | {r['configuration']} | {reading} | "
+                f"{r['feature_dim']} | {r['skip_px']} | {pm(r, 'mae_N', '.4f')} | "
+                f"{pm(r, 'mse_N2', '.2e')} | {pm(r, 'r2', '.3f')} | {truth} | "
+                f"{r['thesis_mae_N']} | {r['thesis_mse_N2']} | {r['thesis_r2']} |")
+        return "\n".join(lines) + "\n"
+
+    def save(self, figures_dir: str | Path = "figures", name: str = "table_3_1"):
+        """Write ``<name>.csv`` (means and stds), ``<name>_seeds.csv`` (every seed) and
+        ``<name>.md``; returns ``(csv, md)``."""
+        out = Path(figures_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        csv_path, md_path = out / f"{name}.csv", out / f"{name}.md"
+        self.to_pandas().to_csv(csv_path, index=False)
+        self.seeds_pandas().to_csv(out / f"{name}_seeds.csv", index=False)
+        md = (f"Table 3.1 reproduced on {'the digital twin' if self.dataset_fingerprint else 'data'}: "
+              f"mean ± std (ddof 1) over {len(self.seeds)} seeds {self.seeds} (each seed draws "
+              "its own train/validation/test split and initialisation)"
+              f"{'' if self.epochs is None else f', {self.epochs} epochs'}. Thesis columns are "
+              "quoted from the thesis (one run).\n\n" + self.to_markdown())
+        notes = sorted({f"- row {r.config.no} ({reading}): {n}" for (s, reading), res in self.runs.items()
+                        for r in res.rows for n in r.notes})
+        if notes:
+            md += "\nNotes:\n" + "\n".join(notes) + "\n"
+        md_path.write_text(md, encoding="utf-8")
+        return csv_path, md_path
+
+
+def _sweep_worker(args):
+    key, config, X, y, split, y_true, epochs, seed, reading = args
+    os.environ["TF_NUM_INTRAOP_THREADS"] = "1"
+    os.environ["TF_NUM_INTEROP_THREADS"] = "1"
+    res = train_config(config, X, y, split, y_true_N=y_true, epochs=epochs, random_state=seed,
+                       dropout_reading=reading)
+    res.pipeline = None
+    return key, res
+
+
+def run_table_3_1_seeds(feature_sets: dict, n_samples: int, seeds, *, configs=TABLE_3_1,
+                        epochs: int | None = None, n_jobs: int = 2,
+                        readings=("keep", "drop"), fingerprint: str = "") -> Table31Sweep:
+    """Table 3.1 for every seed in ``seeds`` (seed ``s``: split ``make_split(n_samples, s)`` and
+    initialisation ``random_state = s``), the dropout rows also under the other readings in
+    ``readings``. All fits go to one ``joblib`` pool of ``n_jobs`` worker processes (heaviest
+    first); results do not depend on ``n_jobs``."""
+    from joblib import Parallel, delayed
+
+    from .splits import make_split
+
+    seeds = [int(s) for s in seeds]
+    t0 = time.perf_counter()
+    jobs = []
+    for s in seeds:
+        split = make_split(n_samples, s)
+        for reading in readings:
+            for c in configs:
+                if reading != "keep" and c.no not in DROPOUT_ROWS:
+                    continue
+                fs = feature_sets[c.skip_px]
+                jobs.append(((s, reading, c.no), c, fs.X, fs.y_N, split,
+                             getattr(fs, "y_true_N", None), epochs, s, reading))
+    jobs.sort(key=lambda j: -(sum(j[1].layers) + (10_000 if j[1].method == "SVR" and j[1].skip_px <= 5 else 0)))
+    if n_jobs <= 1:
+        out = [_sweep_worker(j) for j in jobs]
+    else:
+        out = Parallel(n_jobs=n_jobs, backend="loky")(delayed(_sweep_worker)(j) for j in jobs)
+    done = dict(out)
+    runs = {}
+    for s in seeds:
+        split = make_split(n_samples, s)
+        for reading in readings:
+            rows = [done[s, reading, c.no] for c in configs if (s, reading, c.no) in done]
+            if rows:
+                runs[s, reading] = Table31Result(rows, s, epochs, fingerprint)
+    wall = time.perf_counter() - t0
+    log.info("Table 3.1: %d fits over %d seeds in %.0f s wall (%d workers)", len(jobs),
+             len(seeds), wall, n_jobs)
+    return Table31Sweep(runs, seeds, epochs, fingerprint, wall, n_jobs)
+
+
+def table_3_1_verdicts(sweep: Table31Sweep, alpha: float = ALPHA) -> list[dict]:
+    """Apply :data:`FINDING_RULES` to the sweep: one dict per finding (and per dropout reading)
+    with ``key``, ``verdict`` (``HOLDS`` / ``DOES NOT HOLD`` / ``NOT RESOLVED``), the numbers
+    and p-values behind it, and ``text`` (a sentence for the notebook and REPORT.md)."""
     out = []
+    n = len(sweep.seeds)
 
-    def have(*nos):
-        return all(n in df.index for n in nos)
+    def ms(v, fmt):
+        return f"{np.mean(v):{fmt}} ± {np.std(v, ddof=1):{fmt}}" if len(v) > 1 else f"{np.mean(v):{fmt}}"
 
-    if have(1, 2):
-        ratio = df.loc[2, "mae_N"] / df.loc[1, "mae_N"]
-        holds = ratio <= 1.10
-        out.append(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: shallow ANN (MAE "
-                   f"{df.loc[2, 'mae_N']:.4f} N) matches or beats the 9-layer DNN "
-                   f"({df.loc[1, 'mae_N']:.4f} N): ratio {ratio:.2f} (rule: 'matches' = within "
-                   "10 %; the thesis's own rows differ by 9 %).")
-    if have(2, 5, 7):
-        r2 = df.loc[[5, 7], "r2"]
-        mae_ratio = (df.loc[[5, 7], "mae_N"] / df.loc[2, "mae_N"]).to_numpy()
-        if bool((r2 < 0.5 * df.loc[2, "r2"]).all()):
+    def have(reading, *nos):
+        return all((s, reading) in sweep.runs and any(r.config.no == k for r in sweep.runs[s, reading].rows)
+                   for s in sweep.seeds for k in nos)
+
+    if have("keep", 1, 2):
+        m1, m2 = sweep.values(1), sweep.values(2)
+        d = m1 - m2
+        pb, pw = _p_positive(d), _p_positive(-d)
+        verdict = "HOLDS" if pb < alpha else "DOES NOT HOLD" if pw < alpha else "NOT RESOLVED"
+        out.append({"key": "shallow_ann", "verdict": verdict, "p_better": pb, "p_worse": pw,
+                    "n_seeds": n, "text":
+                    f"{verdict}: shallow ANN better than the 9-layer DNN — test MAE row 2 "
+                    f"{ms(m2, '.4f')} N vs row 1 {ms(m1, '.4f')} N over {n} seeds; "
+                    f"MAE(1) − MAE(2) = {ms(d, '+.4f')} N, one-sided paired t-test p = {pb:.3g} "
+                    f"(better) / {pw:.3g} (worse)."})
+    for reading in ("keep", "drop"):
+        if not (have("keep", 2) and have(reading, *DROPOUT_ROWS)):
+            continue
+        half = 0.5 * sweep.values(2, "r2")
+        per_row, parts = {}, []
+        for k in DROPOUT_ROWS:
+            r2 = sweep.values(k, "r2", reading)
+            d = half - r2
+            pf, pc = _p_positive(d), _p_positive(-d)
+            per_row[k] = "fails" if pf < alpha else "converges" if pc < alpha else "unresolved"
+            parts.append(f"row {k} R² {ms(r2, '.3f')} ({per_row[k]}; p = {pf:.3g} fails / "
+                         f"{pc:.3g} converges)")
+        if all(v == "fails" for v in per_row.values()):
             verdict = "HOLDS"
-        elif bool((mae_ratio >= 3).all()):
-            verdict = "PARTLY HOLDS (they degrade badly but still learn)"
-        else:
+        elif any(v == "converges" for v in per_row.values()):
             verdict = "DOES NOT HOLD"
-        out.append(f"{verdict}: dropout variants fail to converge (R² rows 5, 7: "
-                   f"{r2.iloc[0]:.3f}, {r2.iloc[1]:.3f} vs plain ANN {df.loc[2, 'r2']:.3f}; MAE "
-                   f"{mae_ratio[0]:.1f}x and {mae_ratio[1]:.1f}x the plain ANN's; rule: 'fail' = "
-                   "R² below half the plain ANN's).")
-    if have(8, 9, 10):
-        m = df.loc[[8, 9, 10], "mae_N"].to_numpy()
-        holds = bool(m[0] >= m[1] >= m[2])
-        out.append(f"{'HOLDS' if holds else 'DOES NOT HOLD'}: linear SVR improves with feature "
-                   f"dimension (MAE at {df.loc[8, 'feature_dim']}/{df.loc[9, 'feature_dim']}/"
-                   f"{df.loc[10, 'feature_dim']} features: {m[0]:.4f}/{m[1]:.4f}/{m[2]:.4f} N).")
+        else:
+            verdict = "NOT RESOLVED"
+        label = "Dropout(0.9), r = keep probability" if reading == "keep" else "Dropout(0.1), r = drop rate"
+        out.append({"key": f"dropout_{reading}", "verdict": verdict, "rows": per_row,
+                    "n_seeds": n, "text":
+                    f"{verdict} [{label}]: dropout prevents convergence (R² below half the plain "
+                    f"ANN's, ½·R²(2) = {ms(half, '.3f')}): " + "; ".join(parts) + f"; {n} seeds."})
+    if have("keep", 8, 9, 10):
+        r8, r9, r10 = (sweep.values(k, "r2") for k in (8, 9, 10))
+        steps = [(r9 - r8, "22 → 36"), (r10 - r9, "36 → 106")]
+        ps = [(_p_positive(d), _p_positive(-d)) for d, _ in steps]
+        if all(pu < alpha for pu, _ in ps):
+            verdict = "HOLDS"
+        elif any(pd < alpha for _, pd in ps):
+            verdict = "DOES NOT HOLD"
+        else:
+            verdict = "NOT RESOLVED"
+        mae = "/".join(ms(sweep.values(k), ".4f") for k in (8, 9, 10))
+        out.append({"key": "svr_dimension", "verdict": verdict, "p": ps, "n_seeds": n, "text":
+                    f"{verdict}: linear SVR better with feature dimension — R² at 22/36/106 "
+                    f"features {ms(r8, '.4f')} / {ms(r9, '.4f')} / {ms(r10, '.4f')}; "
+                    + "; ".join(f"step {lab}: ΔR² = {ms(d, '+.4f')}, p = {pu:.3g} (up) / "
+                                f"{pd:.3g} (down)" for (d, lab), (pu, pd) in zip(steps, ps))
+                    + f" (MAE {mae} N; {n} seeds)."})
     return out
