@@ -107,8 +107,14 @@ def test_numpy_forward_equals_keras(bn):
 
 def test_svr_is_one_linear_svr_per_axis():
     model = make_pipeline(get_config(9)).named_steps["model"]
-    assert isinstance(model, MultiOutputRegressor) and isinstance(model.estimator, LinearSVR)
-    assert model.estimator.tol == 1e-3
+    from cflab.models.estimators import LinearSVRExact
+
+    assert isinstance(model, MultiOutputRegressor) and isinstance(model.estimator, LinearSVRExact)
+    # the problem of scikit-learn's LinearSVR with its defaults (the thesis's "linear SVR")
+    ref = LinearSVR().get_params()
+    assert ref["loss"] == "epsilon_insensitive" and ref["fit_intercept"]
+    assert {k: model.estimator.get_params()[k] for k in ("C", "epsilon", "intercept_scaling")} == \
+        {k: ref[k] for k in ("C", "epsilon", "intercept_scaling")}
     X, y = _toy()
     model.fit(X, y)
     assert len(model.estimators_) == 2
@@ -326,3 +332,31 @@ def test_notebook_04_states_the_rules_before_the_run():
     assert i_rules < i_run
     for key, words, rule in FINDING_RULES:
         assert words in cells[i_rules].source and rule in cells[i_rules].source, key
+
+
+def test_exact_linear_svr_solves_liblinears_problem(small_dataset):
+    """LinearSVRExact (Table 3.1's SVR rows) against scikit-learn's LinearSVR run to a tight
+    tolerance on the same nearly collinear Algorithm 1 features: the same problem, so the
+    objectives agree closely and the exact one is not worse; predictions agree to well below
+    the force resolution; the duality gap certifies the optimum."""
+    from sklearn.preprocessing import StandardScaler
+
+    from cflab.features import features_from_dataset
+    from cflab.models.estimators import LinearSVRExact
+    from cflab.models.workflow import feature_settings_for
+
+    fs = features_from_dataset(small_dataset, feature_settings_for(get_config(9)), cache_dir=None,
+                               progress=False)
+    sp = make_split(N, 0)
+    X = StandardScaler().fit(fs.X[sp.train]).transform(fs.X)
+    for axis in (0, 1):
+        y = fs.y_N[:, axis]
+        ex = LinearSVRExact().fit(X[sp.train], y[sp.train])
+        ll = LinearSVR(tol=1e-6, max_iter=2_000_000, random_state=0).fit(X[sp.train], y[sp.train])
+        f_ex = ex.objective(X[sp.train], y[sp.train], ex.coef_, ex.intercept_)
+        f_ll = ex.objective(X[sp.train], y[sp.train], ll.coef_, ll.intercept_[0])
+        assert ex.duality_gap_ <= 1e-9 * max(1.0, f_ex) and ex.n_iter_ < 60
+        assert f_ex <= f_ll + 1e-9 and (f_ll - f_ex) / f_ex < 1e-3, (f_ex, f_ll)
+        np.testing.assert_allclose(ex.predict(X[sp.test]), ll.predict(X[sp.test]), atol=5e-4)
+    with pytest.raises(ValueError, match="epsilon=0"):
+        LinearSVRExact(epsilon=0.1).fit(X, y)

@@ -12,8 +12,11 @@ Reading of the thesis's recipe (DIGEST.md, §3.3.2):
 - Batch 16, 200 epochs, Adam lr 1e-3, MAE loss (chapter 3); the chapter-4 estimator: one
   hidden layer, MSE loss, EarlyStopping on the validation loss (its width is not given; we use
   64 units).
-- SVR: one linear SVR per axis (scikit-learn ``LinearSVR``), tol 1e-3, metrics averaged over
-  x and y.
+- SVR: one linear SVR per axis, metrics averaged over x and y: scikit-learn ``LinearSVR``'s
+  problem (epsilon-insensitive loss with its default epsilon 0, C 1, regularised intercept)
+  solved exactly by :class:`cflab.models.estimators.LinearSVRExact` (interior point, certified
+  duality gap); liblinear needs ~3e5 passes to meet the thesis's tol 1e-3 on these nearly
+  collinear features and ends at a slightly higher objective.
 
 The thesis's test-set values are kept here *as quoted* for the side-by-side table; nothing is
 computed from them.

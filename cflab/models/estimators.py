@@ -21,7 +21,7 @@ from ._keras import keras as _keras
 from .configs import ModelConfig
 from .numpy_net import NumpyNet
 
-__all__ = ["DenseForceRegressor", "build_network", "make_model", "make_pipeline"]
+__all__ = ["DenseForceRegressor", "LinearSVRExact", "build_network", "make_model", "make_pipeline"]
 
 log = logging.getLogger(__name__)
 
@@ -218,15 +218,158 @@ def _train(model, optimizer, X, y, validation_data, *, loss: str, epochs: int, b
     return hist
 
 
+class LinearSVRExact(RegressorMixin, BaseEstimator):
+    """scikit-learn's ``LinearSVR`` problem, solved exactly (one output).
+
+    ``LinearSVR`` (liblinear, ``loss="epsilon_insensitive"``, ``epsilon=0``) minimises
+
+    .. math:: \\tfrac12 \\lVert \\tilde w\\rVert^2 + C \\sum_i |y_i - \\tilde x_i^T \\tilde w|,
+              \\qquad \\tilde x = [x, s],\\; \\tilde w = [w, b/s]
+
+    (the intercept is the weight of a constant feature ``s = intercept_scaling`` and is
+    regularised with the rest). liblinear's dual coordinate descent needs about 3e5 passes on
+    the Table 3.1 features (a one-parameter family of shapes: nearly collinear), 30–70 s per
+    axis at 106 features. This solves the same problem as a quadratic programme with a
+    primal–dual interior-point method (Mehrotra predictor–corrector; each Newton step one
+    ``(p+1)×(p+1)`` solve) and stops when the duality gap is at most ``tol`` × the objective,
+    a certificate liblinear does not give: on those features it reaches an objective below
+    liblinear's converged one (tests/test_models.py checks both against each other).
+
+    Parameters
+    ----------
+    C : float
+    epsilon : float
+        Only 0 (``LinearSVR``'s default, used by the thesis's configuration) is supported.
+    fit_intercept : bool
+    intercept_scaling : float
+    tol : float
+        Relative duality gap at which to stop.
+    max_iter : int
+        Interior-point iterations (about 15 are needed).
+
+    Attributes
+    ----------
+    coef_ : (n_features,) ndarray
+    intercept_ : float
+    n_iter_ : int
+    duality_gap_ : float
+        Primal minus dual objective at the returned point (>= 0).
+    """
+
+    def __init__(self, C=1.0, epsilon=0.0, fit_intercept=True, intercept_scaling=1.0,
+                 tol=1e-9, max_iter=100):
+        self.C = C
+        self.epsilon = epsilon
+        self.fit_intercept = fit_intercept
+        self.intercept_scaling = intercept_scaling
+        self.tol = tol
+        self.max_iter = max_iter
+
+    def _design(self, X):
+        X = np.asarray(X, float)
+        if self.fit_intercept:
+            return np.hstack([X, np.full((len(X), 1), float(self.intercept_scaling))])
+        return X
+
+    def objective(self, X, y, coef, intercept=0.0) -> float:
+        """The primal objective of ``(coef, intercept)`` on ``(X, y)``."""
+        w = np.append(coef, intercept / self.intercept_scaling) if self.fit_intercept else np.asarray(coef)
+        r = np.asarray(y, float) - self._design(X) @ w
+        return float(0.5 * w @ w + self.C * np.abs(r).sum())
+
+    def fit(self, X, y):
+        import warnings
+
+        from sklearn.exceptions import ConvergenceWarning
+
+        if self.epsilon != 0:
+            raise ValueError("LinearSVRExact supports epsilon=0 only")
+        if not self.C > 0:
+            raise ValueError(f"C must be > 0, got {self.C!r}")
+        A = self._design(X)
+        y = np.asarray(y, float).ravel()
+        if len(y) != len(A):
+            raise ValueError(f"X has {len(A)} rows, y {len(y)}")
+        n, p = A.shape
+        C = float(self.C)
+        # QP: min 1/2 w.w + C 1.(u + v) s.t. A w + u - v = y, u, v >= 0 (w free); multipliers
+        # lam (equality), zu, zv >= 0 (bounds); stationarity: w = A^T lam, zu = C - lam,
+        # zv = C + lam, i.e. the dual box |lam| <= C.
+        w, lam = np.zeros(p), np.zeros(n)
+        u, v = np.maximum(y, 0) + 1.0, np.maximum(-y, 0) + 1.0
+        zu, zv = np.full(n, C), np.full(n, C)
+        best = None
+        it = 0
+        for it in range(int(self.max_iter)):
+            r_w = w - A.T @ lam
+            r_u = C - lam - zu
+            r_v = C + lam - zv
+            r_p = A @ w + u - v - y
+            lc = np.clip(lam, -C, C)
+            primal = 0.5 * w @ w + C * np.abs(y - A @ w).sum()
+            dual = y @ lc - 0.5 * np.sum((A.T @ lc) ** 2)
+            gap = primal - dual
+            if best is None or gap < best[0]:
+                best = (gap, w.copy(), it)
+            if gap <= self.tol * max(1.0, abs(primal)):
+                break
+            mu = (u @ zu + v @ zv) / (2 * n)
+
+            def newton(target, cu, cv):
+                # eliminate the bound multipliers and u, v; the remaining system
+                # (A A^T + D) dlam = ..., with dw = A^T dlam - r_w, is solved in w-space:
+                # (I + A^T D^-1 A) dw = A^T D^-1 g - r_w
+                a_u = (target - u * zu - cu - u * r_u) / zu
+                a_v = (target - v * zv - cv - v * r_v) / zv
+                d_inv = 1.0 / (u / zu + v / zv)
+                g = -r_p - a_u + a_v
+                M = np.eye(p) + A.T @ (A * d_inv[:, None])
+                dw = np.linalg.solve(M, A.T @ (d_inv * g) - r_w)
+                dlam = d_inv * (g - A @ dw)
+                return (dw, a_u + u / zu * dlam, a_v - v / zv * dlam, dlam, r_u - dlam,
+                        r_v + dlam)
+
+            def room(x, dx):
+                neg = dx < 0
+                return min(1.0, float(np.min(-x[neg] / dx[neg]))) if neg.any() else 1.0
+
+            dw, du, dv, dl, dzu, dzv = newton(0.0, 0.0, 0.0)  # predictor (affine scaling)
+            ap, ad = min(room(u, du), room(v, dv)), min(room(zu, dzu), room(zv, dzv))
+            mu_aff = ((u + ap * du) @ (zu + ad * dzu) + (v + ap * dv) @ (zv + ad * dzv)) / (2 * n)
+            sigma = (mu_aff / mu) ** 3
+            dw, du, dv, dl, dzu, dzv = newton(sigma * mu, du * dzu, dv * dzv)  # corrector
+            a = 0.99 * min(room(u, du), room(v, dv), room(zu, dzu), room(zv, dzv))
+            w, u, v, lam = w + a * dw, u + a * du, v + a * dv, lam + a * dl
+            zu, zv = zu + a * dzu, zv + a * dzv
+        gap, w, it = best
+        if gap > self.tol * max(1.0, self.objective_from(A, y, w)):
+            warnings.warn(f"interior point stopped at duality gap {gap:.2e} after {it + 1} "
+                          "iterations", ConvergenceWarning)
+        if self.fit_intercept:
+            self.coef_, self.intercept_ = w[:-1], float(w[-1] * self.intercept_scaling)
+        else:
+            self.coef_, self.intercept_ = w, 0.0
+        self.n_iter_, self.duality_gap_ = it + 1, float(gap)
+        self.n_features_in_ = p - int(bool(self.fit_intercept))
+        return self
+
+    def objective_from(self, A, y, w) -> float:
+        return float(0.5 * w @ w + self.C * np.abs(y - A @ w).sum())
+
+    def predict(self, X):
+        check_is_fitted(self, "coef_")
+        return np.asarray(X, float) @ self.coef_ + self.intercept_
+
+
 def make_model(config: ModelConfig, *, random_state: int = 0, epochs: int | None = None,
                dropout_reading: str = "keep"):
     """The estimator (without scaler) for a :class:`ModelConfig`."""
     if config.method == "SVR":
-        # The features of a 1-D family of shapes are nearly collinear, so liblinear's dual
-        # solver needs many passes: at 20 000 iterations it stops unconverged on all three
-        # rows; 1e6 converges (about 30 s for 106 features).
-        return MultiOutputRegressor(LinearSVR(tol=1e-3, max_iter=1_000_000, dual="auto",
-                                              random_state=random_state))
+        # LinearSVR's problem (C 1, epsilon 0, regularised intercept), one per axis. The
+        # features of a 1-D family of shapes are nearly collinear, so liblinear's dual solver
+        # needs ~3e5 passes (30-70 s per axis at 106 features) to meet tol 1e-3; the interior
+        # point solves the same problem to a certified duality gap in ~15 steps (< 1 s).
+        return MultiOutputRegressor(LinearSVRExact())
     return DenseForceRegressor(layers=config.layers, batch_norm=config.batch_norm,
                                dropout=config.dropout, dropout_reading=dropout_reading,
                                loss=config.loss, epochs=epochs or config.epochs,

@@ -89,7 +89,7 @@ def train_config(config: ModelConfig, X: np.ndarray, y_N: np.ndarray, split: Spl
             pipe.fit(X[tr], y_N[tr])
         if any(issubclass(w.category, ConvergenceWarning) for w in caught):
             it = pipe.named_steps["model"].estimator.max_iter
-            notes.append(f"liblinear did not converge within {it} iterations")
+            notes.append(f"the SVR solver did not reach its tolerance within {it} iterations")
         history = {}
     else:
         scaler = pipe.named_steps["scale"].fit(X[tr])
@@ -406,7 +406,9 @@ class Table31Sweep:
               f"mean ± std (ddof 1) over {len(self.seeds)} seeds {self.seeds} (each seed draws "
               "its own train/validation/test split and initialisation)"
               f"{'' if self.epochs is None else f', {self.epochs} epochs'}. Thesis columns are "
-              "quoted from the thesis (one run).\n\n" + self.to_markdown())
+              "quoted from the thesis (one run). On the twin the feature dimensions equal the "
+              "thesis's by construction (the twin camera is placed to give them).\n\n"
+              + self.to_markdown())
         notes = sorted({f"- row {r.config.no} ({reading}): {n}" for (s, reading), res in self.runs.items()
                         for r in res.rows for n in r.notes})
         if notes:
@@ -422,6 +424,10 @@ def _sweep_worker(args):
     res = train_config(config, X, y, split, y_true_N=y_true, epochs=epochs, random_state=seed,
                        dropout_reading=reading)
     res.pipeline = None
+    if config.method != "SVR":  # free the graphs: the worker trains many models in turn
+        from ._keras import keras
+
+        keras().backend.clear_session()
     return key, res
 
 
@@ -448,7 +454,7 @@ def run_table_3_1_seeds(feature_sets: dict, n_samples: int, seeds, *, configs=TA
                 fs = feature_sets[c.skip_px]
                 jobs.append(((s, reading, c.no), c, fs.X, fs.y_N, split,
                              getattr(fs, "y_true_N", None), epochs, s, reading))
-    jobs.sort(key=lambda j: -(sum(j[1].layers) + (10_000 if j[1].method == "SVR" and j[1].skip_px <= 5 else 0)))
+    jobs.sort(key=lambda j: -(sum(j[1].layers) + 200 * (j[1].batch_norm + j[1].dropout)))  # heavy first
     if n_jobs <= 1:
         out = [_sweep_worker(j) for j in jobs]
     else:
