@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from cflab.imaging import experiments as ex
@@ -43,3 +44,24 @@ def test_closed_loop_roll_run(guarded):
     assert fixed.stop_reason in ("out_of_distribution", "catheter_lost")
     assert fixed.t_stop_s > 1.5
     assert fixed.truth_f_N[-1] < 0.01  # retracted: no contact at the end
+
+
+def test_the_whole_sweep_is_reported_with_the_should_fire_level(sweeps):
+    rolls, knobs = sweeps
+    tab = ex.sweep_table(rolls, knobs)
+    # every sweep point, not only the ones beyond a cut-off
+    assert sorted(tab[tab.sweep == "roll fixed"].value) == [0.0, 20.0, 40.0]
+    assert sorted(tab[tab.sweep == "roll tracked"].value) == [0.0, 20.0, 40.0]
+    assert sorted(tab[tab.sweep == "knob"].value) == [-0.3, -0.2, 0.2, 0.3]
+    row = tab[(tab.sweep == "roll fixed") & (tab.value == 20.0)].iloc[0]
+    g = rolls[(rolls.camera == "fixed") & (rolls.roll_deg == 20.0)]
+    assert row.flag_rate == pytest.approx(g.flagged.mean())
+    assert row.mae_N == pytest.approx(g[g.found].abs_err_N.mean())
+    m = ex.summary_metrics(rolls, knobs, 0.0)
+    ind = rolls[(rolls.roll_deg == 0) & (rolls.camera == "fixed") & rolls.found]  # no knob-0 frames here
+    assert m["should_fire_error_N"] == pytest.approx(np.percentile(ind.abs_err_N, 95))
+    found = pd.concat([rolls, knobs])
+    found = found[found.found]
+    above = found[found.abs_err_N > m["should_fire_error_N"]]
+    assert m["guard_detection_above_should_fire"] == pytest.approx(above.flagged.mean())
+    assert m["largest_error_passed_N"] == pytest.approx(found[~found.flagged].abs_err_N.max())

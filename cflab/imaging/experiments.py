@@ -24,7 +24,7 @@ from ..sim.manipulator import ManipulatorConfig
 from ..sim.manipulator3d import AdaptiveImagingConfig, Manipulator3DTwin, open_manipulator3d_twin
 
 __all__ = ["sweep", "roll_sweep", "knob_sweep", "roll_run", "summary_metrics", "ROLLS_DEG",
-           "KNOBS_RAD"]
+           "KNOBS_RAD", "sweep_table", "guard_sweep_summary"]
 
 log = logging.getLogger(__name__)
 
@@ -180,6 +180,7 @@ def summary_metrics(rolls, knobs, in_dist_flag_rate: float, runs: dict | None = 
         "n_frames_roll_sweep": int(len(rolls)), "n_frames_knob_sweep": int(len(knobs)),
     }
     out["mae_tracked_over_unrolled"] = out["mae_tracked_N"] / out["mae_unrolled_N"]
+    out.update(guard_sweep_summary(rolls, knobs))
     for label, (res, _tw) in (runs or {}).items():
         ok = res.controlled
         out[f"run_{label}"] = {
@@ -189,6 +190,68 @@ def summary_metrics(rolls, knobs, in_dist_flag_rate: float, runs: dict | None = 
             "rms_error_true_N": float(np.sqrt(np.nanmean((res.f_true_N[ok] - res.f_desired_N[ok]) ** 2))),
         }
     return out
+
+
+#: Percentile of the in-distribution frames' errors above which a frame's estimate is worse than
+#: anything the estimator showed in distribution: the level at which the guard should fire.
+SHOULD_FIRE_PERCENTILE = 95.0
+
+
+def sweep_table(rolls, knobs):
+    """The whole sweep, one row per sweep point: ``sweep`` (``roll fixed``, ``roll tracked``,
+    ``knob``), ``value`` (deg or rad), ``n``, ``mae_N`` (per-axis mean absolute error against
+    the true force), ``mae_over_in_distribution`` (÷ the MAE at roll 0, fixed camera),
+    ``flag_rate`` (OOD flagged, incl. catheter not found) and ``found_rate``."""
+    import pandas as pd
+
+    ref = _mae(rolls[(rolls.roll_deg == 0) & (rolls.camera == "fixed")])
+    recs = []
+    for label, df, col in (("roll fixed", rolls[rolls.camera == "fixed"], "roll_deg"),
+                           ("roll tracked", rolls[rolls.camera == "tracked"], "roll_deg"),
+                           ("knob", knobs, "knob_rad")):
+        for v, g in df.groupby(col):
+            m = _mae(g)
+            recs.append({"sweep": label, "value": float(v), "n": int(len(g)), "mae_N": m,
+                         "mae_over_in_distribution": m / ref if ref > 0 else float("nan"),
+                         "flag_rate": float(g.flagged.mean()), "found_rate": float(g.found.mean())})
+    return pd.DataFrame.from_records(recs)
+
+
+def guard_sweep_summary(rolls, knobs, percentile: float = SHOULD_FIRE_PERCENTILE) -> dict:
+    """How the guard's flags follow the estimator's error, frame by frame, over the sweeps.
+
+    The *should-fire level* is the ``percentile`` of the per-frame errors of the in-distribution
+    frames (roll 0 with the fixed camera, and knob 0): a frame whose error exceeds it is worse
+    than the estimator is in distribution, so the guard should flag it. Returns that level
+    (``should_fire_error_N``), the share of frames above it that were flagged
+    (``guard_detection_above_should_fire``) and of frames below it that were
+    (``guard_flag_rate_below_should_fire``), the largest error among frames the guard let
+    through (``largest_error_passed_N``, catheter found and not flagged), and the smallest error
+    ``E`` with at least 95 % of the frames at or above ``E`` flagged (``error_flagged_95pc_N``).
+    """
+    import pandas as pd
+
+    frames = pd.concat([rolls, knobs], ignore_index=True)
+    found = frames[frames.found]
+    ind = pd.concat([rolls[(rolls.roll_deg == 0) & (rolls.camera == "fixed")],
+                     knobs[knobs.knob_rad == 0]])
+    ind = ind[ind.found]
+    level = float(np.percentile(ind.abs_err_N, percentile)) if len(ind) else float("nan")
+    above, below = found[found.abs_err_N > level], found[found.abs_err_N <= level]
+    passed = found[~found.flagged]
+    e95 = float("nan")
+    errs = np.sort(found.abs_err_N.to_numpy())
+    for e in errs:
+        sel = found[found.abs_err_N >= e]
+        if len(sel) and sel.flagged.mean() >= 0.95:
+            e95 = float(e)
+            break
+    return {"should_fire_percentile": float(percentile), "should_fire_error_N": level,
+            "guard_detection_above_should_fire": float(above.flagged.mean()) if len(above) else float("nan"),
+            "guard_flag_rate_below_should_fire": float(below.flagged.mean()) if len(below) else float("nan"),
+            "n_frames_above_should_fire": int(len(above)),
+            "largest_error_passed_N": float(passed.abs_err_N.max()) if len(passed) else float("nan"),
+            "error_flagged_95pc_N": e95}
 
 
 def plot_sweeps(rolls, knobs):
