@@ -73,7 +73,10 @@ class CameraConfig:
     base_px : tuple of 2 float
         Twin only: ideal (undistorted) pixel where the clamped base of the shaft appears.
     noise_std : float
-        Twin only: standard deviation of the sensor's read noise in grey levels.
+        Twin only: standard deviation of the sensor's read noise in grey levels. Source:
+        assumed — the thesis reports no image noise and we have no measurement of its C920;
+        plausible range 1–5 grey levels for an 8-bit webcam frame under bench lighting. 2.0 was
+        set in the first commit, before the twin or any result existed, and has not been tuned.
 
     Notes
     -----
@@ -160,6 +163,12 @@ class ContactConfig:
     ----------
     face_angle_deg : float
         Tilt of the face normal from the +y (bending) axis toward −x; 0 pushes purely laterally.
+        Source: assumed — the thesis gives no geometry of the sensor mount (its Fig 2.2 shows
+        the sensor's axes, the text no angle). Range: the field accepts −80…80°; roughly 30–60°
+        gives what the thesis records, a load with both an Fx and an Fy part (notebook 02's
+        Fig 2.7 shows both on the twin's ramp). 55° was set when the
+        contact model was written (commit b901ec5, changed from 30°), before any model or
+        control result existed; not tuned to a reported number.
     mu : float
         Coulomb friction coefficient between tip and face (the thesis gives none; 0.1, a
         smooth/wet contact, is also the control surface's — the manipulator twin uses this
@@ -167,6 +176,14 @@ class ContactConfig:
     gap_m : float
         Normal gap between the unloaded tip and the face at stage position 0 (0: first contact
         at the first sample).
+    face_centre_offset_m : float
+        Where the sensor's face centre sits relative to the contact point, along the face
+        (m). Source: assumed — the thesis gives no mount geometry; the Mini40 is 40 mm across
+        (its name), so a contact on the face lies within ±20 mm of its centre (the rendered
+        block is 40 mm wide, ``SceneConfig.sensor_half_width_m``). −10 mm puts the tip on the
+        face off-centre; set with the contact model (commit b901ec5) before any result. It
+        moves the rendered sensor block and the torques of the sensor wrench; it does not
+        enter Fx or Fy.
     """
 
     face_angle_deg: float = 55.0
@@ -243,7 +260,12 @@ class SensorConfig:
     adc_range_V : float
         Symmetric input range (±V).
     gauge_noise_V : float
-        Twin: white noise on each gauge voltage (sets a Fx/Fy noise of a few mN).
+        Twin: white noise on each gauge voltage (sets a Fx/Fy noise of a few mN). Source:
+        assumed — no noise figure of the thesis's bench is available. Range: from about one
+        16-bit step of the ±10 V range (0.3 mV) to a few mV on an unshielded bench; 1.5 mV
+        (changed from 4 mV when the twin's sensor was written, commit b901ec5, before any
+        result) gives the Fx, Fy error notebook 02 measures. It is not derived from, and not
+        comparable with, the Mini40's quoted 1/200 N resolution.
     drift_V : float
         Twin: amplitude of the slow bias drift on each gauge voltage.
     drift_period_s : float
