@@ -1,4 +1,5 @@
-"""PD law, metrics, references, run names, and the frame-rate-vs-100 ms comparison (quick)."""
+"""PD law, metrics, references, run names, and the frame-rate-vs-100 ms comparison
+(quick, surrogate twin)."""
 
 from __future__ import annotations
 
@@ -61,3 +62,48 @@ def test_rms_and_references():
     assert run_name("step", 0.1) == "step_100ms"
 
 
+
+
+def test_frame_rate_loop_tracks_the_sinusoids_better_than_the_100ms_loop():
+    """The comparison notebook 06 reports, fast and with only the period changed: the same P
+    gain (Kd = 0, so no derivative scaling enters) at a 33 ms and a 100 ms period on the
+    surrogate twin (true force of the delivered frame + estimator-sized noise); the frame-rate
+    loop's RMS error against the true force is lower by at least 10 % on both sinusoids (the
+    twin gives about 20 %)."""
+    from cflab.experiments.force_control import PERIODS_S, run_experiment
+
+    rms = {}
+    for label, T in PERIODS_S.items():
+        for exp in ("sine_0p5hz", "sine_1hz"):
+            r = run_experiment(None, exp, PDConfig(2000.0, 0.0, period_s=T), quick=True, seed=0)
+            assert r.stop_reason == "completed", (label, exp, r.stop_reason)
+            rms[label, exp] = r.metrics["rms_error_true_N"]
+    for exp in ("sine_0p5hz", "sine_1hz"):
+        assert rms["33ms", exp] < 0.9 * rms["100ms", exp], rms
+
+
+def test_step_metrics_of_a_run_use_the_camera_rate_truth_not_the_ticks():
+    """A first-order rise (tau 0.08 s, 10-90 % in 0.176 s) logged at 100 ms ticks and at
+    30 frames/s: the run's rise time is the frame-rate one (within a frame), and the resolution
+    is stated; on the ticks it can only be a multiple of 0.1 s."""
+    from cflab.control.loop import ControlResult
+    from cflab.experiments.force_control import run_metrics
+
+    tau = 0.08
+
+    def f(t):
+        return 0.2 * (1 - np.exp(-np.asarray(t) / tau))
+
+    ticks = np.arange(0, 2.0001, 0.1)
+    frames = np.arange(0, 2.0001, 1 / 30)
+    cfg = {"pd": {"period_s": 0.1, "kp_pwm_per_N": 1.0, "kd_pwm_s_per_N": 0.0},
+           "heartbeat": None}
+    res = ControlResult("step_100ms", ticks, np.full(ticks.shape, 0.2), f(ticks), f(ticks),
+                        np.zeros(ticks.shape), cfg, 0, truth_t_s=frames, truth_f_N=f(frames))
+    m = run_metrics(res, step_reference(0.2, 2.0))
+    exact = tau * math.log(9)
+    assert m["step_resolution_s"] == pytest.approx(1 / 30)
+    assert abs(m["rise_time_s"] - exact) <= 1 / 30 + 1e-9, m["rise_time_s"]
+    # on the ticks: first tick >= 10 % is 0.1 s, first >= 90 % is 0.2 s
+    assert m["rise_time_ticks_s"] == pytest.approx(0.1)
+    assert abs(m["rise_time_ticks_s"] - exact) > 1 / 30
