@@ -89,6 +89,11 @@ class DenseForceRegressor(RegressorMixin, BaseEstimator):
         Seeds Keras (weights, dropout) and the per-epoch shuffling.
     verbose : int
         Log every epoch's losses (``logging`` at INFO) when > 0.
+    engine : {"keras", "compiled"}
+        ``keras``: ``keras.Model.fit`` (default; the chapter-4 estimator and the control
+        notebooks use it). ``compiled``: the same mini-batch procedure in one compiled epoch
+        function (:func:`_train`), 4-5x faster for these small networks, used by the
+        multi-seed Table 3.1 sweep; with the same seed its weights differ from ``keras``'s.
 
     Attributes
     ----------
@@ -114,6 +119,7 @@ class DenseForceRegressor(RegressorMixin, BaseEstimator):
         patience=20,
         random_state=0,
         verbose=0,
+        engine="keras",
     ):
         self.layers = layers
         self.batch_norm = batch_norm
@@ -127,6 +133,7 @@ class DenseForceRegressor(RegressorMixin, BaseEstimator):
         self.patience = patience
         self.random_state = random_state
         self.verbose = verbose
+        self.engine = engine
 
     def fit(self, X, y, validation_data=None):
         """Train; ``validation_data=(X_val, y_val)`` (already transformed like ``X``)."""
@@ -155,8 +162,13 @@ class DenseForceRegressor(RegressorMixin, BaseEstimator):
             dropout=self.dropout,
             dropout_reading=self.dropout_reading,
         )
+        if self.engine not in ("keras", "compiled"):
+            raise ValueError(f"engine must be 'keras' or 'compiled', got {self.engine!r}")
         optimizer = keras.optimizers.Adam(self.learning_rate)
-        model.compile(optimizer=optimizer, loss=self.loss)
+        if self.engine == "keras":  # keras.Model.fit (the estimator the control chapter uses)
+            model.compile(optimizer=optimizer, loss=self.loss, steps_per_execution=16)
+        else:
+            model.compile(optimizer=optimizer, loss=self.loss)
         if validation_data is not None:
             validation_data = (
                 np.asarray(validation_data[0], np.float32),
@@ -164,6 +176,19 @@ class DenseForceRegressor(RegressorMixin, BaseEstimator):
             )
         if self.early_stopping and validation_data is None:
             raise ValueError("early_stopping needs validation_data=(X_val, y_val)")
+        if self.engine == "keras":
+            callbacks = []
+            if self.early_stopping:
+                callbacks.append(keras.callbacks.EarlyStopping(
+                    monitor="val_loss", patience=self.patience, restore_best_weights=True))
+            hist = model.fit(X, y, batch_size=self.batch_size, epochs=self.epochs,
+                             validation_data=validation_data, callbacks=callbacks,
+                             verbose=self.verbose, shuffle=True)
+            self.model_ = model
+            self.net_ = NumpyNet.from_keras(model)
+            self.history_ = {k: [float(v) for v in vals] for k, vals in hist.history.items()}
+            self.n_features_in_ = X.shape[1]
+            return self
         self.history_ = _train(
             model,
             optimizer,
@@ -443,9 +468,11 @@ def make_model(
     random_state: int = 0,
     epochs: int | None = None,
     dropout_reading: str = "keep",
+    engine: str = "keras",
 ):
     """The estimator (without scaler) for a :class:`ModelConfig`; ``epochs`` (>= 1) overrides
-    the configuration's."""
+    the configuration's; ``engine`` is the network's training loop (see
+    :class:`DenseForceRegressor`)."""
     check_value(Optional(Integer(1)), "epochs", epochs)
     if config.method == "SVR":
         # LinearSVR's problem (C 1, epsilon 0, regularised intercept), one per axis. The
@@ -464,6 +491,7 @@ def make_model(
         learning_rate=config.learning_rate,
         early_stopping=config.early_stopping,
         random_state=random_state,
+        engine=engine,
     )
 
 

@@ -94,6 +94,7 @@ def train_config(
     epochs: int | None = None,
     random_state: int = 0,
     dropout_reading: str = "keep",
+    engine: str = "keras",
 ) -> TrainedModel:
     """Train ``config`` on ``X[split.train]`` (validation ``X[split.val]``), test on
     ``split.test``."""
@@ -101,7 +102,8 @@ def train_config(
     y_N = np.asarray(y_N, float)
     t0 = time.perf_counter()
     pipe = make_scaled_model(
-        config, random_state=random_state, epochs=epochs, dropout_reading=dropout_reading
+        config, random_state=random_state, epochs=epochs, dropout_reading=dropout_reading,
+        engine=engine,
     )
     tr, va, te = split.train, split.val, split.test
     notes = []
@@ -168,6 +170,7 @@ def _worker(args):
         epochs=epochs,
         random_state=seed,
         dropout_reading=reading,
+        engine="compiled",  # the multi-seed sweep: the same procedure, 4-5x faster
     )
     res.pipeline = None  # Keras models stay in the worker; the table needs numbers only
     return res
