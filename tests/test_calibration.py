@@ -14,8 +14,13 @@ from cflab.sim.targets import ChessboardSpec, render_chessboard_views
 from cflab.vision.calibration import CalibrationError, CameraCalibration, calibrate_chessboard
 from cflab.vision.undistort import undistort, undistort_points
 
-REAL_LEFT = (Path(__file__).resolve().parents[2] / "shared" / "data" / "real-calibration"
-             / "chessboard_opencv_left")
+REAL_LEFT = (
+    Path(__file__).resolve().parents[2]
+    / "shared"
+    / "data"
+    / "real-calibration"
+    / "chessboard_opencv_left"
+)
 TRUE = CameraModel.thesis_c920()
 
 
@@ -56,14 +61,52 @@ def test_twin_undistortion_map_matches_truth(twin_calibration):
     assert err.max() < 0.3, f"max undistortion error {err.max():.3f} px"
     # The same through the CameraModel conversion.
     model = twin_calibration.to_camera_model()
-    ideal_model = (model.pixels_to_normalized(uv) * (model.fx_px, model.fy_px)
-                   + (model.cx_px, model.cy_px))
+    ideal_model = model.pixels_to_normalized(uv) * (model.fx_px, model.fy_px) + (
+        model.cx_px,
+        model.cy_px,
+    )
     assert np.abs(ideal_model - ideal_ours).max() < 1e-3
 
 
-def test_undistort_image_straightens_board(twin_views, twin_calibration):
-    out = undistort(twin_views[0], twin_calibration)
-    assert out.shape == twin_views[0].shape and out.dtype == np.uint8
+def _max_line_deviation_px(img, pattern):
+    """Largest distance of a detected inner corner from the straight line fitted (total least
+    squares) through its row or column of the board, px. A planar board's rows and columns are
+    straight under a pinhole camera; lens distortion bows them."""
+    ok, c = cv2.findChessboardCorners(img, pattern)
+    assert ok, "board not found"
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
+    c = cv2.cornerSubPix(img, c, (5, 5), (-1, -1), crit).reshape(pattern[1], pattern[0], 2)
+    dev = []
+    for line in list(c) + list(c.transpose(1, 0, 2)):
+        centred = line - line.mean(axis=0)
+        normal = np.linalg.svd(centred)[2][1]
+        dev.append(np.abs(centred @ normal).max())
+    return float(max(dev))
+
+
+def test_undistort_image_straightens_board(twin_calibration):
+    """A 13x9 board close to the camera reaches the image border, where the thesis C920's
+    distortion bows its rows by about 0.5 px; undistorted with our calibration they are
+    straight to the corner detector's noise (about 0.1 px)."""
+    pattern = (13, 9)
+    views, _ = render_chessboard_views(
+        TRUE,
+        ChessboardSpec(pattern, 0.02),
+        n_views=3,
+        seed=1,
+        distance_range_m=(0.3, 0.32),
+        max_tilt_deg=6.0,
+        max_roll_deg=3.0,
+    )
+    for img in views:
+        out = undistort(img, twin_calibration)
+        assert out.shape == img.shape and out.dtype == np.uint8
+        raw, straightened = (
+            _max_line_deviation_px(img, pattern),
+            _max_line_deviation_px(out, pattern),
+        )
+        assert raw > 0.3, f"view not distorted enough to test: {raw:.3f} px"
+        assert straightened < 0.2 and straightened < 0.4 * raw, (raw, straightened)
 
 
 def test_accepts_paths_colour_and_grey(tmp_path, twin_views):
@@ -116,24 +159,29 @@ def test_no_corners_anywhere():
 
 def test_one_usable_view(twin_views):
     blank = np.full((480, 640), 128, np.uint8)
-    with pytest.raises(CalibrationError, match=r"too few views.*1 usable view.*image\[0\]"
-                                               r".*image\[1\]: 9x6 chessboard not found"):
+    with pytest.raises(
+        CalibrationError,
+        match=r"too few views.*1 usable view.*image\[0\]"
+        r".*image\[1\]: 9x6 chessboard not found",
+    ):
         calibrate_chessboard([twin_views[0], blank, blank], (9, 6), 0.025)
 
 
 def test_mixed_sizes(tmp_path, twin_views):
     small = tmp_path / "small.png"
     cv2.imwrite(str(small), cv2.resize(twin_views[1], (320, 240)))
-    with pytest.raises(CalibrationError,
-                       match=r"different sizes.*640x480: image\[0\].*320x240: .*small.png"):
+    with pytest.raises(
+        CalibrationError, match=r"different sizes.*640x480: image\[0\].*320x240: .*small.png"
+    ):
         calibrate_chessboard([twin_views[0], small], (9, 6), 0.025)
 
 
 def test_unreadable_file(tmp_path, twin_views):
     junk = tmp_path / "junk.jpg"
     junk.write_bytes(b"not a jpeg")
-    with pytest.raises(CalibrationError,
-                       match=r"junk.jpg \(not a readable image\).*nope.png \(not found\)"):
+    with pytest.raises(
+        CalibrationError, match=r"junk.jpg \(not a readable image\).*nope.png \(not found\)"
+    ):
         calibrate_chessboard([twin_views[0], junk, tmp_path / "nope.png"], (9, 6), 0.025)
 
 
@@ -150,6 +198,7 @@ def test_real_opencv_left_photographs():
     c11 = calibrate_chessboard(files, (9, 6), 1.0, fixed_half_window_px=11)
     assert [Path(n).name for n, _ in c11.rejected_views] == ["left02.jpg"]
     assert "outlier" in c11.rejected_views[0][1]
-    c11_all = calibrate_chessboard(files, (9, 6), 1.0, fixed_half_window_px=11,
-                                   reject_outliers=False)
+    c11_all = calibrate_chessboard(
+        files, (9, 6), 1.0, fixed_half_window_px=11, reject_outliers=False
+    )
     assert c11_all.rms_error_px == pytest.approx(0.4087, abs=0.01)  # SOURCE.md reference figure
