@@ -658,8 +658,9 @@ def table_3_1_verdicts(sweep: Table31Sweep, alpha: float = ALPHA) -> list[dict]:
     n = len(sweep.seeds)
 
     def ms(v, fmt):
+        sd = fmt.lstrip("+")
         return (
-            f"{np.mean(v):{fmt}} ± {np.std(v, ddof=1):{fmt}}"
+            f"{np.mean(v):{fmt}} ± {np.std(v, ddof=1):{sd}}"
             if len(v) > 1
             else f"{np.mean(v):{fmt}}"
         )
@@ -743,9 +744,9 @@ def table_3_1_verdicts(sweep: Table31Sweep, alpha: float = ALPHA) -> list[dict]:
                 "p": ps,
                 "n_seeds": n,
                 "text": f"{verdict}: linear SVR better with feature dimension — R² at 22/36/106 "
-                f"features {ms(r8, '.4f')} / {ms(r9, '.4f')} / {ms(r10, '.4f')}; "
+                f"features {ms(r8, '.5f')} / {ms(r9, '.5f')} / {ms(r10, '.5f')}; "
                 + "; ".join(
-                    f"step {lab}: ΔR² = {ms(d, '+.4f')}, p = {pu:.3g} (up) / {pd:.3g} (down)"
+                    f"step {lab}: ΔR² = {ms(d, '+.5f')}, p = {pu:.3g} (up) / {pd:.3g} (down)"
                     for (d, lab), (pu, pd) in zip(steps, ps)
                 )
                 + f" (MAE {mae} N; {n} seeds).",
