@@ -489,6 +489,7 @@ def test_notebook_04_states_the_rules_before_the_run():
         assert words in cells[i_rules].source and rule in cells[i_rules].source, key
 
 
+@pytest.mark.filterwarnings("ignore:Liblinear failed to converge")  # the tight reference run
 def test_exact_linear_svr_solves_liblinears_problem(small_dataset):
     """LinearSVRExact (Table 3.1's SVR rows) against scikit-learn's LinearSVR run to a tight
     tolerance on the same nearly collinear Algorithm 1 features: the same problem, so the
