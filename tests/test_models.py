@@ -517,3 +517,29 @@ def test_exact_linear_svr_solves_liblinears_problem(small_dataset):
         np.testing.assert_allclose(ex.predict(X[sp.test]), ll.predict(X[sp.test]), atol=5e-4)
     with pytest.raises(ValueError, match="epsilon=0"):
         LinearSVRExact(epsilon=0.1).fit(X, y)
+
+
+def test_compiled_engine_trains_like_keras_fit():
+    """Table 3.1's compiled epoch loop and keras fit: the same procedure, so on the same data
+    both learn to a similar loss; with early stopping the compiled loop returns the weights of
+    its best validation epoch, as Keras does."""
+    X, y = _toy(n=400, seed=3)
+    Xv, yv = _toy(n=200, seed=4)
+    res = {}
+    for engine in ("keras", "compiled"):
+        est = DenseForceRegressor(layers=(32, 2), epochs=30, engine=engine, random_state=2)
+        est.fit(X, y, validation_data=(Xv, yv))
+        assert len(est.history_["loss"]) == len(est.history_["val_loss"]) == 30
+        res[engine] = float(np.abs(est.predict(Xv) - yv).mean())
+        assert est.history_["loss"][-1] < 0.5 * est.history_["loss"][0], engine
+    assert 0.67 < res["compiled"] / res["keras"] < 1.5, res
+    es = DenseForceRegressor(
+        layers=(32, 2), epochs=200, loss="mae", early_stopping=True, patience=5, engine="compiled"
+    ).fit(X[:60], y[:60], validation_data=(Xv, yv))
+    best = int(np.argmin(es.history_["val_loss"]))
+    assert len(es.history_["val_loss"]) <= best + 6
+    assert float(np.abs(es.predict(Xv) - yv).mean()) == pytest.approx(
+        min(es.history_["val_loss"]), rel=1e-4
+    )
+    with pytest.raises(ValueError, match="engine"):
+        DenseForceRegressor(engine="jax").fit(X, y)
