@@ -47,6 +47,21 @@ def _wait_for_watchdog_stop(board: SimBoard, index: int):
     return changes, (changes[-1][0] - last_rx.cycle) / CYCLES_PER_MS
 
 
+def _keep_alive_for_board_ms(board: SimBoard, link: SerialLink, ms: float) -> None:
+    """PING every 0.1 s (wall) until the board's own clock has advanced ``ms`` (at most 30 s
+    wall). simavr runs slower than real time on a loaded machine, so a wall-clock wait would
+    give the firmware less time than the test means."""
+    start = board.events[-1].cycle if board.poll() else 0
+    deadline = time.monotonic() + 30.0
+    while True:
+        link.ping()
+        time.sleep(0.1)
+        board.poll()
+        if (board.events[-1].cycle - start) / CYCLES_PER_MS >= ms:
+            return
+        assert time.monotonic() < deadline, f"the simulated board did not advance {ms} ms in 30 s"
+
+
 class RawPort:
     """Hand-made request lines on the board's pty."""
 
@@ -269,13 +284,9 @@ def test_heartbeat_oscillates_and_returns_to_rest(sim_board):
     try:
         i = sim_board.poll()
         link.heartbeat.start(amplitude_m=40 * link.heartbeat.step_m, rate_hz=2.0)
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 1.2:
-            link.ping()
-            time.sleep(0.1)
+        _keep_alive_for_board_ms(sim_board, link, 1200.0)  # 2.4 heartbeat periods, board time
         link.heartbeat.stop()
-        time.sleep(0.2)
-        link.ping()
+        _keep_alive_for_board_ms(sim_board, link, 200.0)
         portb = 0
         for e in sim_board.events[:i]:
             if e.name == PORTB:
@@ -307,10 +318,18 @@ def test_watchdog_check_brackets_the_firmware_stop(sim_board):
 
     link = _link(sim_board)
     try:
+        # simavr may run well below real time when the machine is busy: the first trial must be
+        # silent for >= 4 watchdog periods of *board* time, so measure the board's speed first
         i = sim_board.poll()
-        # first trial 4 periods long: simavr may run at half speed or less when the machine is busy
+        link.ping()
+        t0, n0 = time.monotonic(), sim_board.poll()
+        time.sleep(0.5)
+        link.ping()
+        sim_board.poll()
+        speed = (sim_board.events[-1].cycle - sim_board.events[n0 - 1].cycle) / CYCLES_PER_MS / (
+            1000.0 * (time.monotonic() - t0))
         wd = watchdog_check(SimpleNamespace(link=link, motor=link.motor), pwm=150,
-                            first_silent_factor=4.0)
+                            first_silent_factor=4.0 / min(1.0, max(speed, 0.05)))
         sim_board.poll()
         rx = sim_board.lines(i, "RX")
         stops = [c for c, d in sim_board.duty_changes(i) if d == 0]
