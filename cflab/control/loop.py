@@ -42,7 +42,8 @@ from pathlib import Path
 import numpy as np
 
 from cflab._validation import NONNEG, POSITIVE, Flag, Integer, Optional, Validated
-from cflab.control.pd import PDConfig, PDForceController
+from cflab.control.controllers import ForceController, as_controller
+from cflab.control.pd import PDConfig
 from cflab.control.references import Reference
 from cflab.devices import DeviceError, LinkLostError, WallClock  # noqa: F401  (re-exported)
 from cflab.exceptions import OutOfDistributionError
@@ -248,7 +249,8 @@ def _true_force(rig) -> float:
     return float(gt.get("f_true_N", float("nan")))
 
 
-def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *,
+def run_loop(rig, estimator, reference: Reference,
+             pd: PDConfig | ForceController | None = None, *,
              safety: SafetyConfig | None = None, name: str = "run", seed: int = 0,
              heartbeat: tuple[float, float] | None = None, progress: bool = False
              ) -> ControlResult:
@@ -263,7 +265,12 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
         ``predict(image) -> (fx_N, fy_N)`` (a :class:`cflab.models.estimator.ForceEstimator`).
     reference : Reference
         Desired |F| over time; the run lasts ``reference.duration_s``.
-    pd : PDConfig
+    pd : PDConfig or ForceController
+        The thesis's PD with these gains, or any controller of
+        :mod:`cflab.control.controllers` (``pd``, ``pd_ff``, ``repetitive``): the same safety
+        layer, clamps, look-ahead and stop reasons apply to every controller. After each
+        command the loop calls ``estimator.note_command(duty)`` when the estimator has it
+        (the direction-of-motion-aware estimate, :mod:`cflab.control.direction`).
     safety : SafetyConfig
     name : str
     seed : int
@@ -294,11 +301,13 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
     """
     from cflab.vision import CatheterNotFoundError
 
-    pd = pd or PDConfig()
+    ctrl = as_controller(pd)
+    pd = ctrl.pd
     safety = safety or SafetyConfig()
-    ctrl = PDForceController(pd)
     clock, cam, motor = rig.clock, rig.camera, rig.motor
-    T = pd.period_s
+    T = ctrl.period_s
+    ctrl.start(reference)
+    note_command = getattr(estimator, "note_command", None)
     n = int(math.floor(reference.duration_s / T + 1e-9)) + 1
     rows: list[tuple] = []
     iters: list[float] = []
@@ -399,7 +408,7 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
                           "t=%.3f s: retracting", name, f_est, predicted, safety.ceiling_N, t_rel)
                 rows.append((t_rel, f_des, f_est, f_true, 0.0))
                 break
-            u = ctrl.update(f_des, f_est)
+            u = ctrl.step(t_rel, f_des, f_est)
             u = float(max(-255.0, min(255.0, u)))
             duty = int(round(u))
             iters.append(time.perf_counter() - w0)
@@ -410,6 +419,8 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
                 log.error("%s: link to the motor lost at t=%.3f s (%s)", name, t_rel, exc)
                 rows.append((t_rel, f_des, f_est, f_true, np.nan))
                 break
+            if note_command is not None:
+                note_command(duty)
             rows.append((t_rel, f_des, f_est, f_true, float(duty)))
             if bar is not None:
                 bar.update(1)
@@ -434,7 +445,7 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
         sel = tt >= t0 - 1e-9
         truth_t = tt[sel] - t0
         truth_f = twin.truth_magnitudes_N()[sel]
-    cfg = {"pd": asdict(pd), "safety": asdict(safety),
+    cfg = {"pd": asdict(pd), "controller": ctrl.describe(), "safety": asdict(safety),
            "reference": {"kind": reference.kind, "duration_s": reference.duration_s,
                          **reference.params},
            "heartbeat": None if heartbeat is None else {"amplitude_m": heartbeat[0],

@@ -1,0 +1,501 @@
+"""Force controllers behind one interface, selectable by name: ``pd``, ``pd_ff``, ``repetitive``.
+
+Every controller is run by the same loop (:func:`cflab.control.loop.run_loop`): same safety
+layer, same clamps (the controller's ``±output_limit_pwm`` and the loop's ``±255``), same
+ceiling look-ahead and stop reasons. The interface (:class:`ForceController`) is
+
+* ``period_s`` — the controller period;
+* ``start(reference)`` — called once before the first tick (a controller may read the
+  reference's future values: feed-forward and the period of a periodic reference);
+* ``step(t_s, f_desired_N, f_estimated_N) -> float`` — the signed duty (PWM counts);
+* ``describe() -> dict`` — its settings, logged in ``ControlResult.config["controller"]``.
+
+Controllers
+-----------
+``pd`` (:class:`PDController`)
+    The thesis's PD law (:class:`cflab.control.pd.PDForceController`), unchanged.
+``pd_ff`` (:class:`PDFeedForwardController`)
+    PD plus the duty that makes the insertion follow the reference's rate through an identified
+    plant model (:class:`PlantModel`: insertion per newton from the local contact stiffness, on
+    loading and on unloading; the motor's speed map and dead band; its lag and the link delay
+    as a look-ahead ``lead_s`` on the reference). The PD then acts on the error against the
+    reference delayed by the estimate's latency (``estimate_delay_s``: the frame the loop sees
+    is that old), so it corrects the model's error instead of fighting the feed-forward.
+``repetitive`` (:class:`RepetitiveController`)
+    ``pd_ff`` following a learned correction of its reference (repetitive control by reference
+    modification) for periodic references and for the heartbeat: one memory of one period per
+    learned period (the reference's, and the disturbance's estimated online from the error
+    spectrum), updated every period as ``L ← clip(Q * (L + γ e))`` on the latency-matched
+    error, with a zero-phase binomial FIR low-pass ``Q`` (the learning filter: ``0 <= Q(ω) <= 1``
+    at every frequency, so with ``0 < γ <= 1`` and a near-unity closed loop the recursion
+    contracts) and ``|ΣL| <= max_correction_N`` (the bound on the learned command).
+
+The direction-of-motion-aware estimate is :class:`cflab.control.direction.DirectionAwareEstimator`
+(a loop option: it wraps any estimator).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cflab._validation import NONNEG, POSITIVE, Integer, Optional, Real, Validated
+from cflab.control.pd import PDConfig, PDForceController
+from cflab.control.references import Reference
+
+__all__ = ["ForceController", "PDController", "PlantModel", "FeedForwardConfig",
+           "PDFeedForwardController", "RepetitiveConfig", "RepetitiveController",
+           "CONTROLLERS", "make_controller", "as_controller", "reference_rate_N_per_s",
+           "reference_period_s"]
+
+#: Controller names accepted by :func:`make_controller` (and ``run_loop(controller=...)``).
+CONTROLLERS = ("pd", "pd_ff", "repetitive")
+
+
+class ForceController:
+    """Interface of a force controller (see the module notes); subclasses implement ``step``."""
+
+    name = "?"
+    period_s: float
+
+    def start(self, reference: Reference | None) -> None:  # pragma: no cover - interface
+        """Reset the state for a new run following ``reference``."""
+
+    def step(self, t_s: float, f_desired_N: float, f_estimated_N: float) -> float:
+        raise NotImplementedError
+
+    def describe(self) -> dict:
+        return {"name": self.name}
+
+
+def _check_finite(f_desired_N: float, f_estimated_N: float) -> None:
+    if not (math.isfinite(f_desired_N) and math.isfinite(f_estimated_N)):
+        raise ValueError(f"controller step needs finite forces, got desired={f_desired_N!r}, "
+                         f"estimated={f_estimated_N!r}")
+
+
+class PDController(ForceController):
+    """The thesis's PD (:class:`PDForceController`) behind the :class:`ForceController` interface.
+
+    Examples
+    --------
+    >>> from cflab.control.controllers import PDController
+    >>> from cflab.control import PDConfig
+    >>> c = PDController(PDConfig(kp_pwm_per_N=1000.0, kd_pwm_s_per_N=0.0))
+    >>> c.start(None); c.step(0.0, 0.2, 0.1)
+    100.0
+    """
+
+    name = "pd"
+
+    def __init__(self, pd: PDConfig | None = None) -> None:
+        self.pd = pd or PDConfig()
+        self.period_s = self.pd.period_s
+        self._pd = PDForceController(self.pd)
+
+    def start(self, reference: Reference | None) -> None:
+        self._pd.reset()
+
+    def step(self, t_s: float, f_desired_N: float, f_estimated_N: float) -> float:
+        return self._pd.update(f_desired_N, f_estimated_N)
+
+    def describe(self) -> dict:
+        return {"name": self.name, "pd": asdict(self.pd)}
+
+
+# ------------------------------------------------------------------------ reference helpers
+def reference_rate_N_per_s(reference: Reference, t_s: float, dt_s: float = 1e-3) -> float:
+    """The reference's rate at ``t_s`` (N/s): analytic for sines, zero between level steps."""
+    if reference.kind == "sine":
+        p = reference.params
+        ramp = p.get("ramp_s", 0.0)
+        if t_s < ramp:
+            return 0.0
+        w = 2 * math.pi * p["frequency_hz"]
+        return 0.5 * p["peak_to_peak_N"] * w * math.cos(w * (t_s - ramp))
+    # steps and levels: piecewise constant (the PD handles the jumps)
+    return 0.0
+
+
+def reference_period_s(reference: Reference | None) -> float | None:
+    """Period of a periodic reference (the sine's), else None."""
+    if reference is not None and reference.kind == "sine":
+        return 1.0 / float(reference.params["frequency_hz"])
+    return None
+
+
+# ------------------------------------------------------------------------ plant model
+@dataclass
+class PlantModel:
+    """Identified insertion plant: contact curve on loading and unloading, motor speed map.
+
+    Attributes
+    ----------
+    load_coef, unload_coef : list of float
+        ``np.polyval`` coefficients of the insertion rate per force, ``dx/dF`` (m/N) as a
+        polynomial in ``F`` (N), fitted on a loading and an unloading sweep (the tip friction
+        reverses on unloading, so the contact is stiffer there).
+    f_range_N : (float, float)
+        Force range the fit covers (outside it ``dx/dF`` is held at the end values).
+    max_speed_m_per_s : float
+        Insertion speed at full duty (datasheet: no-load RPM × lead).
+    dead_band_pwm : float
+        Duty below which the motor does not move.
+    lag_s : float
+        Motor time constant plus command latency (the feed-forward looks this far ahead).
+    source : str
+        How the model was obtained (``identified on <backend>``).
+    """
+
+    load_coef: list
+    unload_coef: list
+    f_range_N: tuple
+    max_speed_m_per_s: float
+    dead_band_pwm: float
+    lag_s: float
+    source: str = ""
+    fit_rms_m: dict = field(default_factory=dict)
+
+    def dx_dF_m_per_N(self, force_N: float, loading: bool) -> float:
+        f = min(max(float(force_N), self.f_range_N[0]), self.f_range_N[1])
+        v = float(np.polyval(self.load_coef if loading else self.unload_coef, f))
+        return max(v, 0.0)
+
+    def duty_for_rate(self, force_N: float, rate_N_per_s: float) -> float:
+        """The duty that changes the force at ``rate_N_per_s`` at ``force_N`` (signed PWM)."""
+        if rate_N_per_s == 0.0:
+            return 0.0
+        v = self.dx_dF_m_per_N(force_N, rate_N_per_s > 0) * rate_N_per_s
+        mag = self.dead_band_pwm + abs(v) / self.max_speed_m_per_s * (255.0 - self.dead_band_pwm)
+        return math.copysign(min(mag, 255.0), v)
+
+    def to_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+
+    def save(self, path: str | Path) -> Path:
+        """JSON (no pickle)."""
+        path = Path(path)
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        return path
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PlantModel:
+        d = dict(d)
+        d["f_range_N"] = tuple(d["f_range_N"])
+        return cls(**d)
+
+
+# ------------------------------------------------------------------------ pd_ff
+@dataclass(frozen=True)
+class FeedForwardConfig(Validated):
+    """Feed-forward settings of ``pd_ff`` / ``repetitive``.
+
+    Parameters
+    ----------
+    ff_gain : float
+        Scale on the model's feed-forward duty (1: trust the model).
+    lead_s : float or None
+        Look-ahead on the reference for the feed-forward (None: the model's ``lag_s``).
+    estimate_delay_s : float or None
+        The PD's error is ``F_d(t − estimate_delay_s) − F_est`` (None: the camera's latency,
+        one frame, ``frame_latency_s``; 0: the plain error).
+    """
+
+    ff_gain: float = 1.0
+    lead_s: float | None = None
+    estimate_delay_s: float | None = None
+
+    _prefix = "FeedForwardConfig"
+    _constraints = {"ff_gain": Real(0.0, 5.0), "lead_s": Optional(NONNEG),
+                    "estimate_delay_s": Optional(NONNEG)}
+
+
+class PDFeedForwardController(PDController):
+    """``pd_ff``: PD on the delay-matched error plus the model's feed-forward (module notes)."""
+
+    name = "pd_ff"
+
+    def __init__(self, pd: PDConfig | None = None, model: PlantModel | None = None,
+                 ff: FeedForwardConfig | None = None, *, frame_latency_s: float = 1 / 30
+                 ) -> None:
+        super().__init__(pd)
+        if model is None:
+            raise ValueError("pd_ff needs an identified PlantModel (see identify_plant)")
+        self.model = model
+        self.ff = ff or FeedForwardConfig()
+        self.lead_s = self.model.lag_s if self.ff.lead_s is None else self.ff.lead_s
+        self.delay_s = (frame_latency_s if self.ff.estimate_delay_s is None
+                        else self.ff.estimate_delay_s)
+        self._ref: Reference | None = None
+
+    def start(self, reference: Reference | None) -> None:
+        super().start(reference)
+        self._ref = reference
+        self.last_ff_pwm = 0.0
+
+    def feed_forward(self, t_s: float) -> float:
+        if self._ref is None:
+            return 0.0
+        t = t_s + self.lead_s
+        rate = reference_rate_N_per_s(self._ref, t)
+        return self.ff.ff_gain * self.model.duty_for_rate(self._ref(t), rate)
+
+    def _pd_error_reference(self, t_s: float, f_desired_N: float) -> float:
+        if self._ref is None or self.delay_s == 0.0 or self._ref.kind != "sine":
+            return f_desired_N  # steps and levels: the plain error (no delayed jump)
+        return self._ref(max(t_s - self.delay_s, 0.0))
+
+    def step(self, t_s: float, f_desired_N: float, f_estimated_N: float) -> float:
+        _check_finite(f_desired_N, f_estimated_N)
+        u_pd = self._pd.update(self._pd_error_reference(t_s, f_desired_N), f_estimated_N)
+        self.last_ff_pwm = self.feed_forward(t_s)
+        lim = self.pd.output_limit_pwm
+        return max(-lim, min(lim, u_pd + self.last_ff_pwm))
+
+    def describe(self) -> dict:
+        return {**super().describe(), "feed_forward": asdict(self.ff), "lead_s": self.lead_s,
+                "estimate_delay_s": self.delay_s, "model": self.model.to_dict()}
+
+
+# ------------------------------------------------------------------------ repetitive
+@dataclass(frozen=True)
+class RepetitiveConfig(Validated):
+    """Learning settings of ``repetitive``.
+
+    Parameters
+    ----------
+    learning_gain : float
+        ``γ`` (0…1]: fraction of a phase sample's error added to its correction each period.
+    max_correction_N : float
+        Bound on the learned reference correction ``|ΣL| <= max_correction_N``, so the learned
+        command can never ask for more than this beyond the reference (which the loop's
+        ceiling still bounds).
+    q_taps : int
+        Length of the zero-phase binomial learning filter ``Q`` (odd, >= 1; 1 = no filter).
+    phase_lead_ticks : int or None
+        ``m``: the closed loop's delay beyond the estimate's latency, in ticks (None: 1).
+    period_s : float or None
+        Learned period (None: the reference's period when it is periodic).
+    estimate_disturbance_period : bool
+        Also learn the disturbance's period, estimated online from the error's spectrum
+        (dominant peak in ``disturbance_band_hz``, the reference's frequency excluded).
+    disturbance_band_hz : (float, float)
+    estimate_after_s : float
+        Error history needed before the disturbance period is estimated.
+    learn_error_limit_N : float
+        Errors beyond this (a level step, a transient) are not learned.
+    """
+
+    learning_gain: float = 0.5
+    max_correction_N: float = 0.08
+    q_taps: int = 5
+    phase_lead_ticks: int | None = None
+    period_s: float | None = None
+    estimate_disturbance_period: bool = True
+    disturbance_band_hz: tuple = (0.5, 3.0)
+    estimate_after_s: float = 5.0
+    learn_error_limit_N: float = 0.05
+
+    _prefix = "RepetitiveConfig"
+    _constraints = {"learning_gain": Real(0.0, 1.0), "max_correction_N": Real(0.0, 0.2),
+                    "q_taps": Integer(1, 99), "phase_lead_ticks": Optional(Integer(0, 1000)),
+                    "period_s": Optional(POSITIVE), "estimate_after_s": POSITIVE,
+                    "learn_error_limit_N": POSITIVE}
+
+
+def _binomial(n: int) -> np.ndarray:
+    if n % 2 == 0:
+        raise ValueError(f"RepetitiveConfig.q_taps must be odd, got {n}")
+    c = np.array([math.comb(n - 1, k) for k in range(n)], float)
+    return c / c.sum()
+
+
+class _Memory:
+    """One period's learned reference correction, ``N`` phase samples, Q-filtered, bounded."""
+
+    def __init__(self, period_s: float, T: float, q: np.ndarray, gain: float,
+                 bound_N: float) -> None:
+        self.period_s = float(period_s)
+        self.N = max(int(round(period_s / T)), 2)
+        self.L = np.zeros(self.N)
+        self.q, self.gain, self.bound_N = q, gain, bound_N
+        self.k = 0  # ticks since the memory started (phase 0 = its first tick)
+
+    def at(self, k_offset: float) -> float:
+        """The correction at tick ``k + k_offset`` (linear interpolation between samples)."""
+        x = (self.k + k_offset) % self.N
+        i = int(math.floor(x))
+        w = x - i
+        return float((1 - w) * self.L[i] + w * self.L[(i + 1) % self.N])
+
+    def learn(self, e_N: float, k_back: int, valid: bool) -> None:
+        """Add ``gain · e`` to the sample ``k_back`` ticks ago; filter at the period's end."""
+        if valid and self.k >= k_back:
+            j = (self.k - k_back) % self.N
+            self.L[j] = min(max(self.L[j] + self.gain * e_N, -self.bound_N), self.bound_N)
+        if self.k % self.N == self.N - 1:  # once per period: the learning filter, the bound
+            h = len(self.q) // 2
+            if h:
+                ext = np.concatenate([self.L[-h:], self.L, self.L[:h]])
+                self.L = np.convolve(ext, self.q, mode="valid")
+            np.clip(self.L, -self.bound_N, self.bound_N, out=self.L)
+        self.k += 1
+
+
+def dominant_period_s(x: np.ndarray, T: float, band_hz=(0.5, 3.0), exclude_hz=(), *,
+                      min_amplitude_N: float = 0.0015, min_peak_ratio: float = 4.0
+                      ) -> float | None:
+    """Period of the strongest spectral peak of ``x`` (sampled every ``T`` s) in ``band_hz``,
+    removing each of ``exclude_hz`` and their harmonics (least squares) and excluding ±0.1 Hz
+    around them.
+
+    None when the record is too short or the peak is not a periodic disturbance: its amplitude
+    below ``min_amplitude_N`` or less than ``min_peak_ratio`` × the band's median (noise).
+    """
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if x.size < 16:
+        return None
+    # remove the excluded frequencies (the reference's residual) by least squares first, so
+    # their leakage does not mask a disturbance close by (1.2 Hz heartbeat beside a 1 Hz sine)
+    tt = np.arange(x.size) * T
+    cols = [np.ones(x.size)]
+    for f0 in exclude_hz:
+        for h in range(1, 6):
+            cols += [np.sin(2 * np.pi * h * f0 * tt), np.cos(2 * np.pi * h * f0 * tt)]
+    A = np.column_stack(cols)
+    x = x - A @ np.linalg.lstsq(A, x, rcond=None)[0]
+    w = np.hanning(x.size)
+    x = x * w
+    nfft = 8 * int(2 ** math.ceil(math.log2(x.size)))
+    spec = np.abs(np.fft.rfft(x, nfft))
+    f = np.fft.rfftfreq(nfft, T)
+    ok = (f >= band_hz[0]) & (f <= band_hz[1])
+    for f0 in exclude_hz:
+        for h in range(1, 6):
+            ok &= np.abs(f - h * f0) > 0.1
+    if not ok.any():
+        return None
+    i = np.argmax(np.where(ok, spec, -1.0))
+    amplitude = 2 * spec[i] / w.sum()
+    if amplitude < min_amplitude_N or spec[i] < min_peak_ratio * np.median(spec[ok]):
+        return None
+    return float(1.0 / f[i])
+
+
+class RepetitiveController(PDFeedForwardController):
+    """``repetitive``: ``pd_ff`` following a learned, bounded reference correction (module notes).
+
+    The learned term modifies the reference that ``pd_ff`` follows, ``r' = r + ΣL``: the loop
+    from ``r'`` to the force is close to unity gain with a small delay at the learned
+    frequencies (that is what the feed-forward buys), so the update ``L ← Q(L + γ e)`` with
+    ``0 < γ <= 1`` converges; the error of each phase sample is ``r − F_est`` matched to the
+    estimate's latency, and ``phase_lead_ticks`` adds the closed loop's own delay.
+    """
+
+    name = "repetitive"
+
+    def __init__(self, pd: PDConfig | None = None, model: PlantModel | None = None,
+                 ff: FeedForwardConfig | None = None, rc: RepetitiveConfig | None = None,
+                 **kw) -> None:
+        super().__init__(pd, model, ff, **kw)
+        self.rc = rc or RepetitiveConfig()
+        self._q = _binomial(self.rc.q_taps)
+        self.delay_ticks = int(round(self.delay_s / self.period_s))
+        self.lead_ticks = 1 if self.rc.phase_lead_ticks is None else self.rc.phase_lead_ticks
+
+    def _memory(self, period_s: float) -> _Memory:
+        m = _Memory(period_s, self.period_s, self._q, self.rc.learning_gain,
+                    self.rc.max_correction_N)
+        return m  # its phase 0 is now
+
+    def start(self, reference: Reference | None) -> None:
+        super().start(reference)
+        self._k = 0
+        p = self.rc.period_s or reference_period_s(reference)
+        self.memories = [self._memory(p)] if p else []
+        self._errors: list[float] = []
+        self.disturbance_period_s: float | None = None
+        self.last_correction_N = 0.0
+
+    def _maybe_estimate_period(self) -> None:
+        if (not self.rc.estimate_disturbance_period or self.disturbance_period_s is not None
+                or len(self._errors) * self.period_s < self.rc.estimate_after_s):
+            return
+        ref_p = reference_period_s(self._ref)
+        p = dominant_period_s(np.asarray(self._errors), self.period_s,
+                              self.rc.disturbance_band_hz, () if ref_p is None else (1 / ref_p,))
+        if p is not None:
+            self.disturbance_period_s = p
+            self.memories.append(self._memory(p))
+
+    def _correction(self, k_offset: float) -> float:
+        c = sum(m.at(k_offset) for m in self.memories)
+        return max(-self.rc.max_correction_N, min(self.rc.max_correction_N, c))
+
+    def step(self, t_s: float, f_desired_N: float, f_estimated_N: float) -> float:
+        _check_finite(f_desired_N, f_estimated_N)
+        T = self.period_s
+        # error of the phase the estimate shows (its latency), against the true reference
+        e = self._pd_error_reference(t_s, f_desired_N) - f_estimated_N
+        r_pd = self._pd_error_reference(t_s, f_desired_N) + self._correction(-self.delay_ticks)
+        u_pd = self._pd.update(r_pd, f_estimated_N)
+        # feed-forward of the modified reference: r's analytic rate plus the correction's
+        ff = 0.0
+        if self._ref is not None:
+            t = t_s + self.lead_s
+            kl = self.lead_s / T
+            c_rate = (self._correction(kl + 1) - self._correction(kl - 1)) / (2 * T)
+            rate = reference_rate_N_per_s(self._ref, t) + c_rate
+            ff = self.ff.ff_gain * self.model.duty_for_rate(self._ref(t) + self._correction(kl),
+                                                            rate)
+        self.last_ff_pwm = ff
+        periodic_part = self._ref is not None and (
+            self._ref.kind != "sine" or t_s >= self._ref.params.get("ramp_s", 0.0))
+        learn = periodic_part and abs(e) < self.rc.learn_error_limit_N
+        self._errors.append(e if learn else np.nan)
+        self._maybe_estimate_period()
+        for m in self.memories:
+            m.learn(e, self.delay_ticks + self.lead_ticks, learn)
+        self._k += 1
+        self.last_correction_N = self._correction(0)
+        lim = self.pd.output_limit_pwm
+        return max(-lim, min(lim, u_pd + ff))
+
+    def describe(self) -> dict:
+        return {**super().describe(), "repetitive": asdict(self.rc),
+                "learned_periods_s": [m.period_s for m in getattr(self, "memories", [])],
+                "phase_lead_ticks": self.lead_ticks}
+
+
+# ------------------------------------------------------------------------ factory
+def make_controller(name: str, pd: PDConfig | None = None, *, model: PlantModel | None = None,
+                    ff: FeedForwardConfig | None = None, rc: RepetitiveConfig | None = None,
+                    **kw) -> ForceController:
+    """A controller by name (:data:`CONTROLLERS`).
+
+    Raises
+    ------
+    ValueError
+        Unknown name, or ``pd_ff``/``repetitive`` without a plant model.
+    """
+    if name == "pd":
+        return PDController(pd)
+    if name == "pd_ff":
+        return PDFeedForwardController(pd, model, ff, **kw)
+    if name == "repetitive":
+        return RepetitiveController(pd, model, ff, rc, **kw)
+    raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
+
+
+def as_controller(obj) -> ForceController:
+    """A :class:`ForceController` from a controller, a :class:`PDConfig` or None (default PD)."""
+    if obj is None or isinstance(obj, PDConfig):
+        return PDController(obj)
+    if isinstance(obj, ForceController):
+        return obj
+    raise TypeError(f"controller must be a ForceController or a PDConfig, got {type(obj)!r}")
