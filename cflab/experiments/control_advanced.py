@@ -21,6 +21,8 @@ import logging
 import math
 from pathlib import Path
 
+import numpy as np
+
 from cflab.config.control_twins import ManipulatorConfig
 from cflab.control.controllers import (
     FeedForwardConfig,
@@ -144,3 +146,169 @@ def summary_rows(results: dict) -> list[dict]:
     keys = ("controller", "rms_error_true_N", "rms_error_estimated_N", "estimator_error_rms_N",
             "max_true_N", "stop_reason")
     return [{"run": n, **{k: r.metrics.get(k) for k in keys}} for n, r in results.items()]
+
+
+# ------------------------------------------------------------------------ auto-tuning
+def offline_tuned_gains(controller: str, model: PlantModel, period_s: float, *,
+                        quick: bool = False, seed: int = 0, manip_config=None,
+                        kp_grid=None, kd_grid=None) -> tuple[PDConfig, list]:
+    """The offline reference: a grid over ``(Kp, Kd)`` of the same trial cost
+    (:func:`cflab.control.autotune.trial_cost`) on the fast surrogate twin (truth frames plus
+    0.005 N noise, a fresh twin per point), with the same plant model."""
+    import itertools
+
+    from cflab.control.autotune import trial_cost
+    from cflab.control.loop import TruthFrameEstimator
+
+    kp_grid = kp_grid if kp_grid is not None else (
+        (800, 1600, 3200) if quick else (600, 900, 1300, 1900, 2800, 4000))
+    kd_grid = kd_grid if kd_grid is not None else ((0, 20) if quick else (0, 10, 25, 50))
+    rows = []
+    for kp, kd in itertools.product(kp_grid, kd_grid):
+        pd = PDConfig(float(kp), float(kd), period_s=period_s)
+        rig = _rig(manip_config, seed, render=False)
+        r = trial_cost(rig, TruthFrameEstimator(0.005, seed),
+                       make_controller(controller, pd, model=model), quick=quick, seed=seed)
+        rows.append({"kp_pwm_per_N": float(kp), "kd_pwm_s_per_N": float(kd), **r})
+    best = min(rows, key=lambda r: r["cost"])
+    return PDConfig(best["kp_pwm_per_N"], best["kd_pwm_s_per_N"], period_s=period_s), rows
+
+
+def autotune_on_twin(estimator, *, controller: str = "pd_ff", period_s: float = 1 / 30,
+                     budget_s: float = 120.0, quick: bool = False, seed: int = 0,
+                     manip_config=None, progress: bool = True) -> tuple:
+    """Run :func:`cflab.control.autotune.autotune` on a twin rig (rendered, ``estimator`` in the
+    loop) and compare with the offline-tuned gains' cost on a fresh twin of the same kind.
+
+    Returns ``(AutotuneResult, summary dict)``; the summary is the JSON's ``autotune`` object
+    (``backend``, ``experiment_time_s``, ``cost``, ``offline_cost``, ``max_true_N``, ...).
+    """
+    from cflab.control.autotune import autotune, trial_cost
+
+    render = estimator is not None
+    rig = _rig(manip_config, seed + 2000, render=render)
+    if estimator is None:
+        from cflab.control.loop import TruthFrameEstimator
+
+        estimator = TruthFrameEstimator(0.005, seed + 2000)
+    res = autotune(rig, estimator, controller=controller, period_s=period_s, budget_s=budget_s,
+                   quick=quick, seed=seed, progress=progress)
+    offline, grid = offline_tuned_gains(controller, res.model, period_s, quick=quick, seed=seed,
+                                        manip_config=manip_config)
+    fresh = _rig(manip_config, seed + 3000, render=render)
+    off = trial_cost(fresh, estimator, make_controller(controller, offline, model=res.model),
+                     quick=quick, seed=seed)
+    summary = {**res.to_dict(), "offline_cost": off["cost"],
+               "offline_kp_pwm_per_N": offline.kp_pwm_per_N,
+               "offline_kd_pwm_s_per_N": offline.kd_pwm_s_per_N,
+               "cost_ratio_to_offline": res.cost / off["cost"] if off["cost"] > 0 else None,
+               "rig": ("manipulator twin, rendered frames, the estimator in the loop"
+                       if render else "manipulator twin, surrogate truth frames + noise")
+               + "; not the virtual bench (issue 15 is building it)",
+               "cost_basis": "RMS of desired - estimated |F| (N): 1 Hz sine + 0.2 N step"}
+    return res, summary
+
+
+# ------------------------------------------------------------------------ hybrid
+class _TwinServo:
+    """The 3D twin's roll/knob servo as a ``position_rad``/``set_goal_rad`` servo (the 3D twin's
+    Rig has no ``servos`` yet; this adapter drives its servo model through ``rig.twin``)."""
+
+    def __init__(self, twin, which: str) -> None:
+        self.twin, self.which = twin, which
+
+    @property
+    def position_rad(self) -> float:
+        return float(getattr(self.twin, f"{self.which}_rad"))
+
+    def set_goal_rad(self, position_rad: float) -> None:
+        getattr(self.twin, f"set_{self.which}")(float(position_rad))
+
+
+def contact_point_on_twin(roll_rad: float, knob_rad: float, *, seed: int = 0,
+                          step_m: float = 1e-4) -> np.ndarray:
+    """The target: where the tip (centreline end) first touches the surface for this roll and
+    knob, found by probing an unrendered 3D twin quasi-statically (world frame, m) — the
+    surface position the experimenter knows beforehand (e.g. from pre-operative imaging)."""
+    import math
+
+    cfg = dataclasses.replace(ManipulatorConfig(), render=False)
+    rig = open_manipulator_rig(cfg, three_d=True, seed=seed, tracking=False, knob_rad=knob_rad)
+    tw = rig.twin
+    x = 0.0
+    while x < 0.02:
+        f = tw.solve_static(x)
+        if float(np.hypot(*f)) > 0.0:
+            break
+        x += step_m
+    tip = np.asarray(tw._last_centreline)[-1]
+    px, py = tip[0] + tw.insertion_m, tip[1]
+    return np.array([px, py * math.cos(roll_rad), py * math.sin(roll_rad)])
+
+
+def hybrid_on_twin(estimator, inner, *, roll_rad: float = 0.3, knob_rad: float = 0.15,
+                   force_N: float = 0.2, duration_s: float = 8.0, seed: int = 0,
+                   safety: SafetyConfig | None = None, config=None) -> tuple:
+    """Hybrid position–force control on the 3D twin (camera tracking on): target = the contact
+    point of ``(roll_rad, knob_rad)`` (:func:`contact_point_on_twin`), then ``force_N``.
+
+    Returns ``(ControlResult, HybridController, metrics dict)``; metrics are the JSON's
+    ``hybrid`` object: ``position_error_m`` (true tip to target at the first true contact),
+    ``time_to_target_s`` (first time the true tip is within 1 mm of the target),
+    ``force_rms_error_true_N`` (true |F| against ``force_N`` over the regulation phase, from
+    1 s after the switch — the 0.2 N step's settling — to the end), ``max_true_N``,
+    ``contact_overshoot_N`` (max true |F| after the switch − ``force_N``).
+    """
+    import math
+
+    from cflab.control.hybrid import HybridController, PrebentKinematics
+    from cflab.control.identification import motor_spec_of
+    from cflab.control.loop import TruthFrameEstimator
+    from cflab.control.references import step_reference
+
+    target = contact_point_on_twin(roll_rad, knob_rad, seed=seed)
+    render = estimator is not None
+    cfg = dataclasses.replace(ManipulatorConfig(), render=render)
+    rig = open_manipulator_rig(cfg, three_d=True, seed=seed, tracking=True)
+    tw = rig.twin
+    est = estimator if render else TruthFrameEstimator(0.005, seed)
+    kin = PrebentKinematics(tw.rig_config.catheter.length_m, tw.imaging.knob_tip_angle_per_rad)
+    truth: list[tuple] = []
+
+    def observe(t_s, phase):
+        tip = np.asarray(tw._last_centreline)[-1]
+        r = tw.roll_rad
+        p = np.array([tip[0] + tw.insertion_m, tip[1] * math.cos(r), tip[1] * math.sin(r)])
+        truth.append((t_s, phase, float(np.linalg.norm(p - target)), tw.force_magnitude_N))
+
+    ctrl = HybridController(inner, kin, target, _TwinServo(tw, "roll"), _TwinServo(tw, "knob"),
+                            tw.em, motor_spec_of(rig), rig.clock, config, observer=observe)
+    res = run_loop(rig, est, step_reference(force_N, duration_s), ctrl, safety=safety,
+                   name="hybrid", seed=seed)
+    t = np.array([r[0] for r in truth])
+    err = np.array([r[2] for r in truth])
+    within = np.flatnonzero(err <= 1e-3)
+    i_sw = next((i for i, r in enumerate(truth) if r[1] == "force"), None)
+    i_touch = next((i for i, r in enumerate(truth) if r[3] > 1e-4), None)
+    tt, ft = res.truth_t_s, res.truth_f_N
+    t_sw = ctrl.t_contact_s
+    after = tt >= (t_sw if t_sw is not None else np.inf)
+    reg = tt >= (t_sw + 1.0 if t_sw is not None else np.inf)
+    keep = reg if res.t_stop_s is None else reg & (tt <= res.t_stop_s)
+    m = {"position_error_m": float(err[i_touch]) if i_touch is not None else None,
+         "position_error_at_switch_m": float(err[i_sw]) if i_sw is not None else None,
+         "time_to_target_s": float(t[within[0]]) if within.size else None,
+         "force_rms_error_true_N": float(np.sqrt(np.mean((ft[keep] - force_N) ** 2)))
+         if keep.any() else None,
+         "max_true_N": float(np.nanmax(ft)) if ft.size else None,
+         "contact_overshoot_N": float(np.nanmax(ft[after]) - force_N) if after.any() else None,
+         "t_contact_s": t_sw, "stop_reason": res.stop_reason, "target_m": target.tolist(),
+         "roll_rad": roll_rad, "knob_rad": knob_rad, "force_N": force_N,
+         "inner_controller": inner.name,
+         "measured_tip_error_at_switch_m": ctrl.log[i_sw]["tip_error_m"]
+         if i_sw is not None else None,
+         "basis": "3D twin; the target is the twin's own contact point for (roll, knob) and the "
+                  "inverse kinematics is the twin's unloaded arc, so the position error measures "
+                  "servo settling, EM noise and the contact switch, not a model mismatch"}
+    res.metrics = m
+    return res, ctrl, m

@@ -1,0 +1,62 @@
+"""Auto-tuning and hybrid position–force control on the fast surrogate twin (quick settings):
+the tuner keeps to its time budget and the ceiling, returns a usable result object; the hybrid
+controller reaches the target point and regulates the force without exceeding the ceiling."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cflab.config.control_twins import ManipulatorConfig
+from cflab.control import PDConfig, SafetyConfig, TruthFrameEstimator
+from cflab.control.autotune import autotune
+from cflab.control.controllers import make_controller
+from cflab.control.hybrid import PrebentKinematics
+from cflab.rigs import open_manipulator_rig
+
+
+def test_autotune_keeps_budget_and_ceiling():
+    rig = open_manipulator_rig(ManipulatorConfig(render=False), seed=5)
+    res = autotune(rig, TruthFrameEstimator(0.005, 5), controller="pd_ff", budget_s=30.0,
+                   quick=True, seed=5, progress=False)
+    assert res.experiment_time_s <= 30.0
+    assert rig.clock.now_s() <= 30.0 + 1e-6
+    assert res.max_true_N <= SafetyConfig().ceiling_N + 0.02
+    df = res.to_pandas()
+    assert {"start", "confirm"} <= set(df["stage"])
+    assert res.cost == pytest.approx(float(df[df["stage"] == "confirm"]["cost"].iloc[-1]))
+    assert res.best.kp_pwm_per_N > 0 and math.isfinite(res.cost)
+    assert res.plot() is not None
+
+
+def test_autotune_starts_no_search_trial_past_the_budget():
+    rig = open_manipulator_rig(ManipulatorConfig(render=False), seed=5)
+    res = autotune(rig, TruthFrameEstimator(0.005, 5), budget_s=12.0, quick=True, seed=5,
+                   progress=False)
+    # identification (~7 s) and the start trial fit; no search trial was started past the budget
+    assert (res.to_pandas()["stage"] == "search").sum() == 0
+
+
+def test_prebent_kinematics_inverse_round_trips():
+    kin = PrebentKinematics(0.065, 1.0)
+    p = kin.tip_in_world_m(0.4, 0.2, 0.003)
+    roll, knob, x = kin.inverse(p)
+    assert (roll, knob, x) == pytest.approx((0.4, 0.2, 0.003), abs=1e-9)
+    with pytest.raises(ValueError, match="reaches at most"):
+        kin.inverse([0.05, 0.06, 0.0])
+
+
+def test_hybrid_reaches_target_and_regulates():
+    from cflab.experiments.control_advanced import hybrid_on_twin
+
+    inner = make_controller("pd", PDConfig(1500, 30, period_s=1 / 30))
+    res, ctrl, m = hybrid_on_twin(None, inner, roll_rad=0.3, knob_rad=0.15, duration_s=4.0)
+    assert res.stop_reason == "completed"
+    assert ctrl.t_contact_s is not None
+    phases = [r["phase"] for r in ctrl.log]
+    assert phases[0] == "position" and phases[-1] == "force"
+    assert m["position_error_m"] < 1e-3 and m["time_to_target_s"] < 3.0
+    assert m["max_true_N"] <= SafetyConfig().ceiling_N + 0.02
+    assert np.isfinite(m["force_rms_error_true_N"])
