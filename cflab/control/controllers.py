@@ -149,6 +149,11 @@ class PlantModel:
         Motor time constant plus command latency (the feed-forward looks this far ahead).
     source : str
         How the model was obtained (``identified on <backend>``).
+    fit_rms_m : dict
+        Residual of the contact-curve fit per branch, m.
+    dead_band_blend_m_per_s : float
+        Below this speed the dead-band compensation is scaled down linearly (5 mm/s, about 4 %
+        of full speed).
     """
 
     load_coef: list
@@ -159,6 +164,7 @@ class PlantModel:
     lag_s: float
     source: str = ""
     fit_rms_m: dict = field(default_factory=dict)
+    dead_band_blend_m_per_s: float = 0.005
 
     def dx_dF_m_per_N(self, force_N: float, loading: bool) -> float:
         f = min(max(float(force_N), self.f_range_N[0]), self.f_range_N[1])
@@ -170,7 +176,12 @@ class PlantModel:
         if rate_N_per_s == 0.0:
             return 0.0
         v = self.dx_dF_m_per_N(force_N, rate_N_per_s > 0) * rate_N_per_s
-        mag = self.dead_band_pwm + abs(v) / self.max_speed_m_per_s * (255.0 - self.dead_band_pwm)
+        # the dead band is bridged smoothly: in full above dead_band_blend_m_per_s, in
+        # proportion below (a jump of ±dead band at every sign change of a small, noisy rate
+        # would chatter)
+        blend = min(abs(v) / self.dead_band_blend_m_per_s, 1.0)
+        mag = (self.dead_band_pwm * blend
+               + abs(v) / self.max_speed_m_per_s * (255.0 - self.dead_band_pwm))
         return math.copysign(min(mag, 255.0), v)
 
     def to_dict(self) -> dict:
@@ -288,6 +299,9 @@ class RepetitiveConfig(Validated):
         Error history needed before the disturbance period is estimated.
     learn_error_limit_N : float
         Errors beyond this (a level step, a transient) are not learned.
+    settle_s : float
+        After a step of a step/levels reference, nothing is learned for this long (the step's
+        transient does not repeat with the disturbance's period).
     """
 
     learning_gain: float = 0.5
@@ -299,12 +313,13 @@ class RepetitiveConfig(Validated):
     disturbance_band_hz: tuple = (0.5, 3.0)
     estimate_after_s: float = 5.0
     learn_error_limit_N: float = 0.05
+    settle_s: float = 1.0
 
     _prefix = "RepetitiveConfig"
     _constraints = {"learning_gain": Real(0.0, 1.0), "max_correction_N": Real(0.0, 0.2),
                     "q_taps": Integer(1, 99), "phase_lead_ticks": Optional(Integer(0, 1000)),
                     "period_s": Optional(POSITIVE), "estimate_after_s": POSITIVE,
-                    "learn_error_limit_N": POSITIVE}
+                    "learn_error_limit_N": POSITIVE, "settle_s": NONNEG}
 
 
 def _binomial(n: int) -> np.ndarray:
@@ -421,6 +436,7 @@ class RepetitiveController(PDFeedForwardController):
         self._errors: list[float] = []
         self.disturbance_period_s: float | None = None
         self.last_correction_N = 0.0
+        self._t_change, self._last_fd = 0.0, None
 
     def _maybe_estimate_period(self) -> None:
         if (not self.rc.estimate_disturbance_period or self.disturbance_period_s is not None
@@ -454,10 +470,16 @@ class RepetitiveController(PDFeedForwardController):
             ff = self.ff.ff_gain * self.model.duty_for_rate(self._ref(t) + self._correction(kl),
                                                             rate)
         self.last_ff_pwm = ff
+        if self._ref is not None and self._ref.kind != "sine" and f_desired_N != self._last_fd:
+            self._t_change = t_s  # a level step: its transient is not the disturbance
+        self._last_fd = f_desired_N
         periodic_part = self._ref is not None and (
-            self._ref.kind != "sine" or t_s >= self._ref.params.get("ramp_s", 0.0))
+            t_s >= self._ref.params.get("ramp_s", 0.0) if self._ref.kind == "sine"
+            else t_s - self._t_change >= self.rc.settle_s)
         learn = periodic_part and abs(e) < self.rc.learn_error_limit_N
-        self._errors.append(e if learn else np.nan)
+        # the disturbance's period is estimated from every tick's error (the heartbeat beats
+        # during the sine's approach too), transients beyond the learning limit left out
+        self._errors.append(e if abs(e) < self.rc.learn_error_limit_N else np.nan)
         self._maybe_estimate_period()
         for m in self.memories:
             m.learn(e, self.delay_ticks + self.lead_ticks, learn)

@@ -10,11 +10,15 @@ Phases of :class:`HybridController`:
    the insertion motor holds (duty 0). The tip position is measured as the EM sensor's pose
    (roll, at the junction) composed with the arc's tip for the knob servo's present position and
    the insertion reconstructed from the commands (:class:`~cflab.control.identification.MotorSpec`).
-2. ``approach`` — once roll and knob are within tolerance, insert toward the target's insertion
+2. ``tare`` — once roll and knob are within tolerance, the estimate is averaged over
+   ``tare_ticks`` ticks in free space and subtracted from then on (the estimator sees a
+   pre-bent shaft as a loaded one — notebook 07's knob sweep — so its free-space reading is
+   its bias at this pose, as one tares a force sensor; the safety layer keeps the raw estimate).
+3. ``approach`` — insert toward the target's insertion
    (a P law on the reconstructed insertion, ``approach_gain_pwm_per_m``, at most
    ``approach_pwm``), creeping at ``creep_pwm`` over the last ``position_tol_m`` and beyond,
    until the estimate exceeds ``contact_N`` (the target point is on the surface).
-3. ``force`` — the inner force controller (``pd``, ``pd_ff``, ``repetitive``) regulates the
+4. ``force`` — the inner force controller (``pd``, ``pd_ff``, ``repetitive``) regulates the
    reference from here; its state starts at the switch.
 
 Servos are ``position_rad`` / ``set_goal_rad`` objects (:class:`cflab.hardware.dynamixel`
@@ -87,6 +91,7 @@ class HybridConfig:
     creep_pwm: float = 30.0
     contact_N: float = 0.015
     position_tol_m: float = 1e-3
+    tare_ticks: int = 10
 
 
 class HybridController(ForceController):
@@ -114,6 +119,8 @@ class HybridController(ForceController):
         self.log: list[dict] = []
         self.t_contact_s: float | None = None
         self.t_within_s: float | None = None
+        self._tare: list[float] = []
+        self.tare_N = 0.0
         self._x_m, self._v, self._last_t, self._last_duty = 0.0, 0.0, None, 0.0
         self.roll_servo.set_goal_rad(self.roll_goal)
         self.knob_servo.set_goal_rad(self.knob_goal)
@@ -148,13 +155,19 @@ class HybridController(ForceController):
             roll = roll_of_pose(self.em.read().pose)
             if (abs(roll - self.roll_goal) <= c.roll_tol_rad
                     and abs(self.knob_servo.position_rad - self.knob_goal) <= c.knob_tol_rad):
+                self.phase = "tare" if c.tare_ticks > 0 else "approach"
+        elif self.phase == "tare":
+            self._tare.append(f_estimated_N)
+            if len(self._tare) >= c.tare_ticks:
+                self.tare_N = float(np.mean(self._tare))
                 self.phase = "approach"
+        f_estimated_N = f_estimated_N - self.tare_N
         if self.phase == "approach" and f_estimated_N >= c.contact_N:
             self.phase = "force"
             self.t_contact_s = t_s
             self.inner.start(_shifted(self._ref, t_s))
             self._t_switch = t_s
-        if self.phase == "position":
+        if self.phase in ("position", "tare"):
             u = 0.0
         elif self.phase == "approach":
             u = min(c.approach_pwm, max(c.creep_pwm, c.approach_gain_pwm_per_m
@@ -162,7 +175,7 @@ class HybridController(ForceController):
         else:
             u = self.inner.step(t_s - self._t_switch, f_desired_N, f_estimated_N)
         self.log.append({"t_s": t_s, "phase": self.phase, "tip_error_m": err,
-                         "insertion_est_m": self._x_m})
+                         "insertion_est_m": self._x_m, "f_tared_N": f_estimated_N})
         self._last_duty = u
         if self.observer is not None:
             self.observer(t_s, self.phase)

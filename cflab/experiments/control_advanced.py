@@ -302,7 +302,8 @@ def hybrid_on_twin(estimator, inner, *, roll_rad: float = 0.3, knob_rad: float =
          if keep.any() else None,
          "max_true_N": float(np.nanmax(ft)) if ft.size else None,
          "contact_overshoot_N": float(np.nanmax(ft[after]) - force_N) if after.any() else None,
-         "t_contact_s": t_sw, "stop_reason": res.stop_reason, "target_m": target.tolist(),
+         "t_contact_s": t_sw, "tare_N": ctrl.tare_N, "stop_reason": res.stop_reason,
+         "target_m": target.tolist(),
          "roll_rad": roll_rad, "knob_rad": knob_rad, "force_N": force_N,
          "inner_controller": inner.name,
          "measured_tip_error_at_switch_m": ctrl.log[i_sw]["tip_error_m"]
