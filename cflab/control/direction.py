@@ -7,7 +7,10 @@ wraps any estimator and corrects its magnitude with an affine map per direction 
 
 .. math:: |F|_{corr} = a_d + b_d\\,|F|_{est},\\quad d \\in \\{\\text{load}, \\text{unload}\\},
 
-scaling ``(fx, fy)`` by the same factor. The direction is that of the insertion when the frame
+scaling ``(fx, fy)`` by the same factor. By default only unloading frames are corrected
+(``correct_loading=False``): the estimator was trained on loading frames, and a correction
+fitted over one force range would bias loading estimates outside it (the low levels). The
+direction is that of the insertion when the frame
 was exposed: the sign of the mean of the duties commanded ``lag_ticks`` .. ``lag_ticks +
 window_ticks`` ticks before (the loop reports every command through :meth:`note_command`), held
 while the motor is within its dead band. The map is fitted by :func:`fit_direction_correction`
@@ -38,8 +41,11 @@ class DirectionCorrection:
     dead_band_pwm: float = 20.0
     lag_ticks: int = 1
     window_ticks: int = 3
+    correct_loading: bool = False
 
     def apply(self, f_N: float, loading: bool) -> float:
+        if loading and not self.correct_loading:
+            return f_N  # the estimator was trained on loading frames: used as it is
         a, b = self.load if loading else self.unload
         return max(a + b * f_N, 0.0)
 
@@ -64,8 +70,8 @@ def direction_of_commands(duty: np.ndarray, dead_band_pwm: float, lag_ticks: int
 
 
 def fit_direction_correction(res, *, dead_band_pwm: float = 20.0, lag_ticks: int = 1,
-                             window_ticks: int = 3, min_force_N: float = 0.03
-                             ) -> DirectionCorrection:
+                             window_ticks: int = 3, min_force_N: float = 0.03,
+                             correct_loading: bool = False) -> DirectionCorrection:
     """Fit the per-direction affine map on a labelled run (``res.f_true_N`` the reference)."""
     ok = (res.controlled & np.isfinite(res.f_estimated_N) & np.isfinite(res.f_true_N)
           & np.isfinite(res.pwm))
@@ -86,7 +92,7 @@ def fit_direction_correction(res, *, dead_band_pwm: float = 20.0, lag_ticks: int
         before[key] = float(np.sqrt(np.mean((f_est[s] - f_true[s]) ** 2)))
         after[key] = float(np.sqrt(np.mean((A @ ab - f_true[s]) ** 2)))
     return DirectionCorrection(coef["load"], coef["unload"], before, after, float(dead_band_pwm),
-                               int(lag_ticks), int(window_ticks))
+                               int(lag_ticks), int(window_ticks), bool(correct_loading))
 
 
 class DirectionAwareEstimator:
