@@ -152,3 +152,43 @@ def test_pwm_always_clamped_every_controller(estimator, model, name):
     res = run_loop(rig, estimator, sine_reference(1.0, duration_s=1.0, ramp_s=0.5),
                    _ctrl(name, model, PDConfig(1e7, 1e5, period_s=0.1)), name="clamp")
     assert np.nanmax(np.abs(res.pwm)) <= 255
+
+
+# ------------------------------------------------------------------ direction-aware estimate
+class UnloadingBiased:
+    """Truth frames scaled by 0.8 on unloading frames — where the true |F| fell since the
+    previous frame — an estimator biased on unloading (the twin's speed *now* would not match
+    the frame, which is one frame old)."""
+
+    def __init__(self, rig):
+        self.rig = rig
+        self._prev = None
+
+    def predict(self, frame):
+        f = np.asarray(frame, float)[1:3]
+        k, mag = frame[0], float(np.hypot(*f))
+        if self._prev is None or self._prev[0] != k:
+            self._unloading = self._prev is not None and mag < self._prev[1]
+            self._prev = (k, mag)
+        return f * (0.8 if self._unloading else 1.0)
+
+
+def test_direction_aware_estimate_removes_the_unloading_bias():
+    from cflab.control.direction import DirectionAwareEstimator, fit_direction_correction
+
+    rig = open_manipulator_rig(ManipulatorConfig(render=False), seed=0)
+    ref = sine_reference(0.5, 0.2, 0.2, duration_s=4.0, ramp_s=1.0)
+    pd = PDConfig(1300, 35, period_s=1 / 30)
+    cal = run_loop(rig, UnloadingBiased(rig), ref, pd, name="calibration")
+    corr = fit_direction_correction(cal)
+    assert corr.rms_after_N["unload"] < 0.5 * corr.rms_before_N["unload"]
+    assert corr.apply(0.1, loading=True) == 0.1  # loading frames are used as they are
+    rig2 = open_manipulator_rig(ManipulatorConfig(render=False), seed=1)
+    est = DirectionAwareEstimator(UnloadingBiased(rig2), corr)
+    res = run_loop(rig2, est, sine_reference(1.0, duration_s=3.0, ramp_s=1.0), pd)
+    ok = res.t_s > 1.0
+    err = np.sqrt(np.mean((res.f_estimated_N[ok] - res.f_true_N[ok]) ** 2))
+    rig3 = open_manipulator_rig(ManipulatorConfig(render=False), seed=1)
+    raw = run_loop(rig3, UnloadingBiased(rig3), sine_reference(1.0, duration_s=3.0, ramp_s=1.0), pd)
+    err_raw = np.sqrt(np.mean((raw.f_estimated_N[ok] - raw.f_true_N[ok]) ** 2))
+    assert err < 0.7 * err_raw, (err, err_raw)
