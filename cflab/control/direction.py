@@ -13,7 +13,10 @@ fitted over one force range would bias loading estimates outside it (the low lev
 direction is that of the insertion when the frame
 was exposed: the sign of the mean of the duties commanded ``lag_ticks`` .. ``lag_ticks +
 window_ticks`` ticks before (the loop reports every command through :meth:`note_command`), held
-while the motor is within its dead band. The map is fitted by :func:`fit_direction_correction`
+while the motor is within its dead band; or (``source="estimate"``) the sign of the raw
+estimate's own change over ``window_ticks`` ticks beyond ``rate_threshold_N`` — loading and
+unloading of the contact itself, which also follows a moving (beating) surface. The map is
+fitted by :func:`fit_direction_correction`
 on a labelled loading/unloading cycle: a closed-loop run whose ``f_true_N`` is a reference
 force (the twin's truth, or a force sensor on the bench), on another trajectory than the
 experiments it is used for.
@@ -42,6 +45,8 @@ class DirectionCorrection:
     lag_ticks: int = 1
     window_ticks: int = 3
     correct_loading: bool = False
+    source: str = "commands"
+    rate_threshold_N: float = 0.004
 
     def apply(self, f_N: float, loading: bool) -> float:
         if loading and not self.correct_loading:
@@ -69,16 +74,39 @@ def direction_of_commands(duty: np.ndarray, dead_band_pwm: float, lag_ticks: int
     return out
 
 
+def direction_of_estimates(f_est: np.ndarray, threshold_N: float = 0.004,
+                           window_ticks: int = 3) -> np.ndarray:
+    """Loading (True) / unloading (False) per tick from the estimate itself: the sign of its
+    change over ``window_ticks`` ticks when that exceeds ``threshold_N``, else held."""
+    f = np.asarray(f_est, float)
+    out = np.ones(f.size, bool)
+    cur = True
+    for i in range(f.size):
+        j = i - window_ticks
+        if j >= 0 and np.isfinite(f[i]) and np.isfinite(f[j]):
+            d = f[i] - f[j]
+            if abs(d) > threshold_N:
+                cur = d > 0
+        out[i] = cur
+    return out
+
+
 def fit_direction_correction(res, *, dead_band_pwm: float = 20.0, lag_ticks: int = 1,
                              window_ticks: int = 3, min_force_N: float = 0.03,
-                             correct_loading: bool = False) -> DirectionCorrection:
+                             correct_loading: bool = False, source: str = "commands",
+                             rate_threshold_N: float = 0.004) -> DirectionCorrection:
     """Fit the per-direction affine map on a labelled run (``res.f_true_N`` the reference)."""
     ok = (res.controlled & np.isfinite(res.f_estimated_N) & np.isfinite(res.f_true_N)
           & np.isfinite(res.pwm))
     if not ok.any():
         raise ValueError(f"run {res.name!r} has no labelled ticks (f_true_N is NaN: calibrate "
                          "on a run with a reference force, the twin's truth or a sensor)")
-    loading = direction_of_commands(res.pwm, dead_band_pwm, lag_ticks, window_ticks)
+    if source == "commands":
+        loading = direction_of_commands(res.pwm, dead_band_pwm, lag_ticks, window_ticks)
+    elif source == "estimate":
+        loading = direction_of_estimates(res.f_estimated_N, rate_threshold_N, window_ticks)
+    else:
+        raise ValueError(f"source must be 'commands' or 'estimate', got {source!r}")
     f_est, f_true = res.f_estimated_N, res.f_true_N
     coef, before, after = {}, {}, {}
     for key, sel in (("load", loading), ("unload", ~loading)):
@@ -92,7 +120,8 @@ def fit_direction_correction(res, *, dead_band_pwm: float = 20.0, lag_ticks: int
         before[key] = float(np.sqrt(np.mean((f_est[s] - f_true[s]) ** 2)))
         after[key] = float(np.sqrt(np.mean((A @ ab - f_true[s]) ** 2)))
     return DirectionCorrection(coef["load"], coef["unload"], before, after, float(dead_band_pwm),
-                               int(lag_ticks), int(window_ticks), bool(correct_loading))
+                               int(lag_ticks), int(window_ticks), bool(correct_loading), source,
+                               float(rate_threshold_N))
 
 
 class DirectionAwareEstimator:
@@ -106,6 +135,7 @@ class DirectionAwareEstimator:
         self.base = base
         self.correction = correction
         self._duties: deque = deque(maxlen=correction.lag_ticks + correction.window_ticks)
+        self._raw: deque = deque(maxlen=correction.window_ticks + 1)
         self.loading = True
         if hasattr(base, "predict_with_ood"):
             self.predict_with_ood = self._predict_with_ood
@@ -116,6 +146,8 @@ class DirectionAwareEstimator:
 
     def note_command(self, duty: float) -> None:
         """The loop's command of this tick (the direction of the coming frames)."""
+        if self.correction.source != "commands":
+            return
         self._duties.append(float(duty))
         c = self.correction
         if len(self._duties) > c.lag_ticks:
@@ -129,6 +161,13 @@ class DirectionAwareEstimator:
         mag = float(np.hypot(*f_xy))
         if not np.isfinite(mag) or mag <= 0:
             return f_xy
+        c = self.correction
+        if c.source == "estimate":  # the direction of the raw estimate's own change
+            self._raw.append(mag)
+            if len(self._raw) == self._raw.maxlen:
+                d = self._raw[-1] - self._raw[0]
+                if abs(d) > c.rate_threshold_N:
+                    self.loading = d > 0
         return f_xy * (self.correction.apply(mag, self.loading) / mag)
 
     def predict(self, frame) -> np.ndarray:
