@@ -1,0 +1,315 @@
+"""Control beyond the thesis (notebook 10): feed-forward and repetitive control on the vision
+estimate, with the plant identified on the rig, and the auto-tuner.
+
+Runs (names are part of the issue): ``sine_0p5hz_33ms``, ``sine_1hz_33ms``, ``sine_1hz_100ms``,
+``levels_33ms``, ``levels_33ms_beating``, ``sine_1hz_33ms_beating`` — the chapter-4 references
+of :mod:`cflab.experiments.force_control` (same durations, heartbeat ``HEARTBEAT``), scored
+the same way (:func:`cflab.experiments.force_control.run_metrics`: the sines from when the
+reference starts to move, against the twin's true force).
+
+Outputs: ``control_advanced_metrics.json`` (one object per run with ``controller``,
+``rms_error_true_N``, ``max_true_N``, ``stop_reason`` and the rest of the run metrics, plus the
+``autotune`` and ``hybrid`` objects when given) and ``control_advanced_<run>.csv``
+(``t_s,f_desired_N,f_estimated_N,f_true_N,pwm``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+
+from cflab.config.control_twins import ManipulatorConfig
+from cflab.control.controllers import (
+    FeedForwardConfig,
+    PlantModel,
+    RepetitiveConfig,
+    make_controller,
+)
+from cflab.control.identification import identify_plant
+from cflab.control.loop import COLUMNS, ControlResult, SafetyConfig, run_loop
+from cflab.control.pd import PDConfig
+from cflab.experiments.force_control import HEARTBEAT, make_reference, run_metrics
+from cflab.rigs import open_manipulator_rig
+
+__all__ = ["RUNS", "identify_on_twin", "run_advanced", "run_suite", "write_advanced_metrics",
+           "summary_rows"]
+
+log = logging.getLogger(__name__)
+
+#: run name -> (experiment, period_s, beating)
+RUNS = {
+    "sine_0p5hz_33ms": ("sine_0p5hz", 1 / 30, False),
+    "sine_1hz_33ms": ("sine_1hz", 1 / 30, False),
+    "sine_1hz_100ms": ("sine_1hz", 0.1, False),
+    "levels_33ms": ("levels", 1 / 30, False),
+    "levels_33ms_beating": ("levels", 1 / 30, True),
+    "sine_1hz_33ms_beating": ("sine_1hz", 1 / 30, True),
+}
+
+
+def _rig(manip_config, seed: int, render: bool):
+    cfg = manip_config or ManipulatorConfig()
+    if cfg.render != render:
+        cfg = dataclasses.replace(cfg, render=render)
+    return open_manipulator_rig(cfg, seed=seed)
+
+
+def identify_on_twin(estimator, period_s: float, *, seed: int = 0, manip_config=None,
+                     safety: SafetyConfig | None = None) -> tuple[PlantModel, ControlResult]:
+    """:func:`cflab.control.identification.identify_plant` on a fresh twin with ``estimator``
+    in the loop (None: the surrogate's truth frames plus 0.005 N noise, unrendered)."""
+    from cflab.control.loop import TruthFrameEstimator
+
+    rig = _rig(manip_config, seed + 1000, render=estimator is not None)
+    est = estimator if estimator is not None else TruthFrameEstimator(0.005, seed + 1000)
+    return identify_plant(rig, est, period_s=period_s, safety=safety, seed=seed + 1000)
+
+
+def run_advanced(estimator, run: str, controller: str, pd: PDConfig, model: PlantModel | None,
+                 *, quick: bool = False, seed: int = 0, manip_config=None,
+                 safety: SafetyConfig | None = None, ff: FeedForwardConfig | None = None,
+                 rc: RepetitiveConfig | None = None, progress: bool = False) -> ControlResult:
+    """One run of :data:`RUNS` with the named controller on a fresh twin."""
+    if run not in RUNS:
+        raise ValueError(f"run must be one of {tuple(RUNS)}, got {run!r}")
+    exp, period_s, beating = RUNS[run]
+    if abs(pd.period_s - period_s) > 1e-9:
+        pd = dataclasses.replace(pd, period_s=period_s)
+    ctrl = make_controller(controller, pd, model=model, ff=ff, rc=rc)
+    ref = make_reference(exp, quick=quick)
+    rig = _rig(manip_config, seed, render=estimator is not None)
+    if estimator is None:
+        from cflab.control.loop import TruthFrameEstimator
+
+        estimator = TruthFrameEstimator(0.005, seed)
+    res = run_loop(rig, estimator, ref, ctrl, safety=safety, name=run, seed=seed,
+                   heartbeat=HEARTBEAT if beating else None, progress=progress)
+    res.metrics = {"controller": controller, **run_metrics(res, ref)}
+    return res
+
+
+def run_suite(estimator, controllers: dict, gains: dict, models: dict, *, quick: bool = False,
+              seed: int = 0, manip_config=None, safety: SafetyConfig | None = None,
+              runs=tuple(RUNS), progress: bool = False, **kw) -> dict:
+    """Every run of ``runs``; ``controllers``/``gains``/``models`` map a run's period label
+    (``"33ms"``, ``"100ms"``) to the controller name, the PDConfig and the plant model."""
+    out = {}
+    for run in runs:
+        label = run.split("_")[-2] if run.endswith("_beating") else run.split("_")[-1]
+        res = run_advanced(estimator, run, controllers[label], gains[label], models.get(label),
+                           quick=quick, seed=seed, manip_config=manip_config, safety=safety,
+                           progress=progress, **kw)
+        out[run] = res
+        log.info("%s (%s): RMS true %.4f N, max %.3f N (%s)", run, controllers[label],
+                 res.metrics["rms_error_true_N"], res.metrics["max_true_N"], res.stop_reason)
+    return out
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    return v
+
+
+def write_advanced_metrics(results: dict, figures_dir: str | Path, *, autotune: dict | None = None,
+                           hybrid: dict | None = None, extra: dict | None = None) -> Path:
+    """``control_advanced_metrics.json`` and ``control_advanced_<run>.csv`` per run."""
+    figures_dir = Path(figures_dir)
+    figures_dir.mkdir(parents=True, exist_ok=True)
+    for name, r in results.items():
+        r.to_pandas()[list(COLUMNS)].to_csv(figures_dir / f"control_advanced_{name}.csv",
+                                            index=False, float_format="%.6g")
+    data = {n: _clean(r.metrics) for n, r in results.items()}
+    if autotune is not None:
+        data["autotune"] = _clean(autotune)
+    if hybrid is not None:
+        data["hybrid"] = _clean(hybrid)
+    if extra:
+        data.update(_clean(extra))
+    path = figures_dir / "control_advanced_metrics.json"
+    path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    log.info("wrote %s (%d runs)", path, len(results))
+    return path
+
+
+def summary_rows(results: dict) -> list[dict]:
+    """One row per run: controller, RMS true/estimated, estimator error, max, stop reason."""
+    keys = ("controller", "rms_error_true_N", "rms_error_estimated_N", "estimator_error_rms_N",
+            "max_true_N", "stop_reason")
+    return [{"run": n, **{k: r.metrics.get(k) for k in keys}} for n, r in results.items()]
+
+
+# ------------------------------------------------------------------------ auto-tuning
+def offline_tuned_gains(controller: str, model: PlantModel, period_s: float, *,
+                        quick: bool = False, seed: int = 0, manip_config=None,
+                        kp_grid=None, kd_grid=None) -> tuple[PDConfig, list]:
+    """The offline reference: a grid over ``(Kp, Kd)`` of the same trial cost
+    (:func:`cflab.control.autotune.trial_cost`) on the fast surrogate twin (truth frames plus
+    0.005 N noise, a fresh twin per point), with the same plant model."""
+    import itertools
+
+    from cflab.control.autotune import trial_cost
+    from cflab.control.loop import TruthFrameEstimator
+
+    kp_grid = kp_grid if kp_grid is not None else (
+        (800, 1600, 3200) if quick else (600, 900, 1300, 1900, 2800, 4000))
+    kd_grid = kd_grid if kd_grid is not None else ((0, 20) if quick else (0, 10, 25, 50))
+    rows = []
+    for kp, kd in itertools.product(kp_grid, kd_grid):
+        pd = PDConfig(float(kp), float(kd), period_s=period_s)
+        rig = _rig(manip_config, seed, render=False)
+        r = trial_cost(rig, TruthFrameEstimator(0.005, seed),
+                       make_controller(controller, pd, model=model), quick=quick, seed=seed)
+        rows.append({"kp_pwm_per_N": float(kp), "kd_pwm_s_per_N": float(kd), **r})
+    best = min(rows, key=lambda r: r["cost"])
+    return PDConfig(best["kp_pwm_per_N"], best["kd_pwm_s_per_N"], period_s=period_s), rows
+
+
+def autotune_on_twin(estimator, *, controller: str = "pd_ff", period_s: float = 1 / 30,
+                     budget_s: float = 120.0, quick: bool = False, seed: int = 0,
+                     manip_config=None, progress: bool = True) -> tuple:
+    """Run :func:`cflab.control.autotune.autotune` on a twin rig (rendered, ``estimator`` in the
+    loop) and compare with the offline-tuned gains' cost on a fresh twin of the same kind.
+
+    Returns ``(AutotuneResult, summary dict)``; the summary is the JSON's ``autotune`` object
+    (``backend``, ``experiment_time_s``, ``cost``, ``offline_cost``, ``max_true_N``, ...).
+    """
+    from cflab.control.autotune import autotune, trial_cost
+
+    render = estimator is not None
+    rig = _rig(manip_config, seed + 2000, render=render)
+    if estimator is None:
+        from cflab.control.loop import TruthFrameEstimator
+
+        estimator = TruthFrameEstimator(0.005, seed + 2000)
+    res = autotune(rig, estimator, controller=controller, period_s=period_s, budget_s=budget_s,
+                   quick=quick, seed=seed, progress=progress)
+    offline, grid = offline_tuned_gains(controller, res.model, period_s, quick=quick, seed=seed,
+                                        manip_config=manip_config)
+    fresh = _rig(manip_config, seed + 3000, render=render)
+    off = trial_cost(fresh, estimator, make_controller(controller, offline, model=res.model),
+                     quick=quick, seed=seed)
+    summary = {**res.to_dict(), "offline_cost": off["cost"],
+               "offline_kp_pwm_per_N": offline.kp_pwm_per_N,
+               "offline_kd_pwm_s_per_N": offline.kd_pwm_s_per_N,
+               "cost_ratio_to_offline": res.cost / off["cost"] if off["cost"] > 0 else None,
+               "rig": ("manipulator twin, rendered frames, the estimator in the loop"
+                       if render else "manipulator twin, surrogate truth frames + noise")
+               + "; not the virtual bench (issue 15 is building it)",
+               "cost_basis": "RMS of desired - estimated |F| (N): 1 Hz sine + 0.2 N step"}
+    return res, summary
+
+
+# ------------------------------------------------------------------------ hybrid
+class _TwinServo:
+    """The 3D twin's roll/knob servo as a ``position_rad``/``set_goal_rad`` servo (the 3D twin's
+    Rig has no ``servos`` yet; this adapter drives its servo model through ``rig.twin``)."""
+
+    def __init__(self, twin, which: str) -> None:
+        self.twin, self.which = twin, which
+
+    @property
+    def position_rad(self) -> float:
+        return float(getattr(self.twin, f"{self.which}_rad"))
+
+    def set_goal_rad(self, position_rad: float) -> None:
+        getattr(self.twin, f"set_{self.which}")(float(position_rad))
+
+
+def contact_point_on_twin(roll_rad: float, knob_rad: float, *, seed: int = 0,
+                          step_m: float = 1e-4) -> np.ndarray:
+    """The target: where the tip (centreline end) first touches the surface for this roll and
+    knob, found by probing an unrendered 3D twin quasi-statically (world frame, m) — the
+    surface position the experimenter knows beforehand (e.g. from pre-operative imaging)."""
+    import math
+
+    cfg = dataclasses.replace(ManipulatorConfig(), render=False)
+    rig = open_manipulator_rig(cfg, three_d=True, seed=seed, tracking=False, knob_rad=knob_rad)
+    tw = rig.twin
+    x = 0.0
+    while x < 0.02:
+        f = tw.solve_static(x)
+        if float(np.hypot(*f)) > 0.0:
+            break
+        x += step_m
+    tip = np.asarray(tw._last_centreline)[-1]
+    px, py = tip[0] + tw.insertion_m, tip[1]
+    return np.array([px, py * math.cos(roll_rad), py * math.sin(roll_rad)])
+
+
+def hybrid_on_twin(estimator, inner, *, roll_rad: float = 0.3, knob_rad: float = 0.15,
+                   force_N: float = 0.2, duration_s: float = 8.0, seed: int = 0,
+                   safety: SafetyConfig | None = None, config=None) -> tuple:
+    """Hybrid position–force control on the 3D twin (camera tracking on): target = the contact
+    point of ``(roll_rad, knob_rad)`` (:func:`contact_point_on_twin`), then ``force_N``.
+
+    Returns ``(ControlResult, HybridController, metrics dict)``; metrics are the JSON's
+    ``hybrid`` object: ``position_error_m`` (true tip to target at the first true contact),
+    ``time_to_target_s`` (first time the true tip is within 1 mm of the target),
+    ``force_rms_error_true_N`` (true |F| against ``force_N`` over the regulation phase, from
+    1 s after the switch — the 0.2 N step's settling — to the end), ``max_true_N``,
+    ``contact_overshoot_N`` (max true |F| after the switch − ``force_N``).
+    """
+    import math
+
+    from cflab.control.hybrid import HybridController, PrebentKinematics
+    from cflab.control.identification import motor_spec_of
+    from cflab.control.loop import TruthFrameEstimator
+    from cflab.control.references import step_reference
+
+    target = contact_point_on_twin(roll_rad, knob_rad, seed=seed)
+    render = estimator is not None
+    cfg = dataclasses.replace(ManipulatorConfig(), render=render)
+    rig = open_manipulator_rig(cfg, three_d=True, seed=seed, tracking=True)
+    tw = rig.twin
+    est = estimator if render else TruthFrameEstimator(0.005, seed)
+    kin = PrebentKinematics(tw.rig_config.catheter.length_m, tw.imaging.knob_tip_angle_per_rad)
+    truth: list[tuple] = []
+
+    def observe(t_s, phase):
+        tip = np.asarray(tw._last_centreline)[-1]
+        r = tw.roll_rad
+        p = np.array([tip[0] + tw.insertion_m, tip[1] * math.cos(r), tip[1] * math.sin(r)])
+        truth.append((t_s, phase, float(np.linalg.norm(p - target)), tw.force_magnitude_N))
+
+    ctrl = HybridController(inner, kin, target, _TwinServo(tw, "roll"), _TwinServo(tw, "knob"),
+                            tw.em, motor_spec_of(rig), rig.clock, config, observer=observe)
+    res = run_loop(rig, est, step_reference(force_N, duration_s), ctrl, safety=safety,
+                   name="hybrid", seed=seed)
+    t = np.array([r[0] for r in truth])
+    err = np.array([r[2] for r in truth])
+    within = np.flatnonzero(err <= 1e-3)
+    i_sw = next((i for i, r in enumerate(truth) if r[1] == "force"), None)
+    i_touch = next((i for i, r in enumerate(truth) if r[3] > 1e-4), None)
+    tt, ft = res.truth_t_s, res.truth_f_N
+    t_sw = ctrl.t_contact_s
+    after = tt >= (t_sw if t_sw is not None else np.inf)
+    reg = tt >= (t_sw + 1.0 if t_sw is not None else np.inf)
+    keep = reg if res.t_stop_s is None else reg & (tt <= res.t_stop_s)
+    m = {"position_error_m": float(err[i_touch]) if i_touch is not None else None,
+         "position_error_at_switch_m": float(err[i_sw]) if i_sw is not None else None,
+         "time_to_target_s": float(t[within[0]]) if within.size else None,
+         "force_rms_error_true_N": float(np.sqrt(np.mean((ft[keep] - force_N) ** 2)))
+         if keep.any() else None,
+         "max_true_N": float(np.nanmax(ft)) if ft.size else None,
+         "contact_overshoot_N": float(np.nanmax(ft[after]) - force_N) if after.any() else None,
+         "t_contact_s": t_sw, "tare_N": ctrl.tare_N, "stop_reason": res.stop_reason,
+         "target_m": target.tolist(),
+         "roll_rad": roll_rad, "knob_rad": knob_rad, "force_N": force_N,
+         "inner_controller": inner.name,
+         "measured_tip_error_at_switch_m": ctrl.log[i_sw]["tip_error_m"]
+         if i_sw is not None else None,
+         "basis": "3D twin; the target is the twin's own contact point for (roll, knob) and the "
+                  "inverse kinematics is the twin's unloaded arc, so the position error measures "
+                  "servo settling, EM noise and the contact switch, not a model mismatch"}
+    res.metrics = m
+    return res, ctrl, m
