@@ -143,3 +143,27 @@ def test_centreline_errors_and_debug(twin):
     pts, dbg = centreline_points(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR), debug=True)
     assert np.allclose(pts, centreline_points(img))
     assert dbg["mask"].shape == (240, 320) and dbg["mask"].max() == 255
+
+
+def test_compiled_profile_kernel_follows_the_array_rule():
+    """The compiled normal-profile kernel (what the extractor runs) finds the same edges as the
+    array-code statement of the rule on the same sampled profiles, including rejected ones."""
+    from cflab.vision.centreline import _edges, _profile_edges, _sample
+
+    rng = np.random.default_rng(3)
+    grey = np.full((60, 80), 180, np.uint8)
+    grey[25:35, :] = 40  # a horizontal shaft 10 px wide
+    grey = np.clip(grey + rng.normal(0, 6, grey.shape), 0, 255).astype(np.uint8)
+    grey[:, 60:] = 180  # ... ending at x = 60: profiles past it have no dark run
+    pts = np.stack([np.linspace(2, 75, 40), 30 + rng.uniform(-3, 3, 40)], axis=1)
+    ang = rng.uniform(-0.4, 0.4, 40)
+    nrm = np.stack([-np.sin(ang), np.cos(ang)], axis=1)
+    s = np.arange(-12.0, 12.25, 0.5)
+    v = _sample(grey, pts[:, :1] + s * nrm[:, :1], pts[:, 1:] + s * nrm[:, 1:])
+    lo_ref, hi_ref, ok_ref = _edges(v, s, 12, 4, 0.6)
+    lo, hi, ok = np.zeros(40), np.zeros(40), np.zeros(40, bool)
+    _profile_edges(grey, pts, nrm, s, 12, 4, 0.6, lo, hi, ok)
+    assert ok_ref.sum() > 20 and (~ok_ref).sum() > 5
+    np.testing.assert_array_equal(ok, ok_ref)
+    np.testing.assert_allclose(lo[ok], lo_ref[ok], atol=1e-4)
+    np.testing.assert_allclose(hi[ok], hi_ref[ok], atol=1e-4)

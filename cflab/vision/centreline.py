@@ -36,8 +36,10 @@ profiles then usually reject or re-centre those points.
 from __future__ import annotations
 
 import logging
+import math
 
 import cv2
+import numba
 import numpy as np
 
 from cflab._validation import as_grey
@@ -54,46 +56,213 @@ class CentrelineDebug(dict):
 
 
 def _resample(pts: np.ndarray, step: float) -> np.ndarray:
-    seg = np.hypot(*np.diff(pts, axis=0).T)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    if s[-1] <= 0:
+    """Points every ``step`` of arc length along the polyline (the last one at its end)."""
+    pts = np.ascontiguousarray(pts, dtype=float)
+    if len(pts) < 2:
         return pts[:1].copy()
-    n = max(int(np.floor(s[-1] / step)) + 1, 2)
-    q = np.linspace(0.0, (n - 1) * step, n)
-    q[-1] = min(q[-1], s[-1])
-    return np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], axis=1)
+    return _resample_nb(pts, float(step))
 
 
 def _smooth(pts: np.ndarray, half: int) -> np.ndarray:
     """Moving average along the curve with shrinking windows at the ends (keeps endpoints)."""
-    n = len(pts)
-    if n < 3 or half < 1:
+    if len(pts) < 3 or half < 1:
         return pts
-    c = np.concatenate([np.zeros((1, 2)), np.cumsum(pts, axis=0)])
-    i = np.arange(n)
-    h = np.minimum(np.minimum(i, n - 1 - i), half)
-    return (c[i + h + 1] - c[i - h]) / (2 * h + 1)[:, None]
+    return _smooth_nb(np.ascontiguousarray(pts, dtype=float), int(half))
 
 
 def _tangents(pts: np.ndarray, half: int) -> np.ndarray:
-    sm = _smooth(pts, half)
-    t = np.gradient(sm, axis=0)
-    nrm = np.hypot(t[:, 0], t[:, 1])
-    nrm[nrm == 0] = 1.0
-    return t / nrm[:, None]
+    """Unit tangents of the smoothed curve (central differences, one-sided at the ends)."""
+    return _tangents_nb(np.ascontiguousarray(_smooth(pts, half), dtype=float))
+
+
+# Curve helpers and the per-point kernels below are compiled with numba (a dependency already:
+# cflab.mechanics_model, Algorithm 1's scan): the curves have ~100 points, so as numpy array
+# code a frame's cost was per-call overhead (~9 ms a frame, of which ~0.5 ms is left).
+@numba.njit(cache=True)
+def _resample_nb(pts, step):
+    n_in = pts.shape[0]
+    s = np.zeros(n_in)
+    for i in range(1, n_in):
+        s[i] = s[i - 1] + math.hypot(pts[i, 0] - pts[i - 1, 0], pts[i, 1] - pts[i - 1, 1])
+    if s[-1] <= 0.0:
+        return pts[:1].copy()
+    n = max(int(math.floor(s[-1] / step)) + 1, 2)
+    out = np.empty((n, 2))
+    j = 0
+    for k in range(n):
+        q = min(k * step, s[-1]) if k == n - 1 else k * step
+        while j < n_in - 2 and s[j + 1] < q:
+            j += 1
+        seg = s[j + 1] - s[j]
+        f = (q - s[j]) / seg if seg > 0 else 0.0
+        f = min(max(f, 0.0), 1.0)
+        out[k, 0] = pts[j, 0] + f * (pts[j + 1, 0] - pts[j, 0])
+        out[k, 1] = pts[j, 1] + f * (pts[j + 1, 1] - pts[j, 1])
+    return out
+
+
+@numba.njit(cache=True)
+def _smooth_nb(pts, half):
+    n = pts.shape[0]
+    c = np.zeros((n + 1, 2))
+    for i in range(n):
+        c[i + 1, 0] = c[i, 0] + pts[i, 0]
+        c[i + 1, 1] = c[i, 1] + pts[i, 1]
+    out = np.empty((n, 2))
+    for i in range(n):
+        h = min(min(i, n - 1 - i), half)
+        for d in range(2):
+            out[i, d] = (c[i + h + 1, d] - c[i - h, d]) / (2 * h + 1)
+    return out
+
+
+@numba.njit(cache=True)
+def _tangents_nb(sm):
+    n = sm.shape[0]
+    t = np.zeros((n, 2))
+    for i in range(n):
+        if n < 2:
+            break
+        if i == 0:
+            tx, ty = sm[1, 0] - sm[0, 0], sm[1, 1] - sm[0, 1]
+        elif i == n - 1:
+            tx, ty = sm[i, 0] - sm[i - 1, 0], sm[i, 1] - sm[i - 1, 1]
+        else:
+            tx, ty = 0.5 * (sm[i + 1, 0] - sm[i - 1, 0]), 0.5 * (sm[i + 1, 1] - sm[i - 1, 1])
+        nrm = math.hypot(tx, ty)
+        if nrm == 0.0:
+            nrm = 1.0
+        t[i, 0], t[i, 1] = tx / nrm, ty / nrm
+    return t
+
+
+@numba.njit(cache=True)
+def _column_centres(fill, lab, x0, y0, bw, bh):
+    """Per column of the component's box: (columns with pixels, their mean row), box-relative."""
+    cols = np.empty(bw, np.int64)
+    rows = np.empty(bw)
+    k = 0
+    for x in range(bw):
+        cnt = 0
+        ys = 0
+        for y in range(bh):
+            if fill[1 + y0 + y, 1 + x0 + x] == lab:
+                cnt += 1
+                ys += y
+        if cnt:
+            cols[k] = x
+            rows[k] = ys / cnt
+            k += 1
+    return cols[:k], rows[:k]
 
 
 def _sample(grey: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear grey levels at float pixel positions (same shape as x), float32."""
-    shape = x.shape
-    mx = x.reshape(1, -1).astype(np.float32)
-    my = y.reshape(1, -1).astype(np.float32)
-    out = cv2.remap(grey, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(shape).astype(np.float32)
+    out = np.empty(x.size)
+    _sample_many(grey, np.ascontiguousarray(x, dtype=float).ravel(),
+                 np.ascontiguousarray(y, dtype=float).ravel(), out)
+    return out.reshape(x.shape).astype(np.float32)
+
+
+# The normal profiles are a few dozen short 1-D problems per frame; as numpy array code their
+# cost was per-call overhead (medians, masks: ~9 ms a frame), so the kernel is compiled with
+# numba (already a dependency: cflab.mechanics_model, Algorithm 1's scan). Same rule as before:
+# exact bilinear sampling with replicated borders, the dark minimum near the middle, the half
+# levels between it and each side's outer median, the last/first crossing on either side.
+@numba.njit(cache=True)
+def _bilinear(grey, x, y):
+    h, w = grey.shape
+    x = min(max(x, 0.0), w - 1.0)
+    y = min(max(y, 0.0), h - 1.0)
+    x0 = min(int(x), w - 2) if w > 1 else 0
+    y0 = min(int(y), h - 2) if h > 1 else 0
+    fx, fy = x - x0, y - y0
+    x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
+    a = grey[y0, x0] * (1.0 - fx) + grey[y0, x1] * fx
+    b = grey[y1, x0] * (1.0 - fx) + grey[y1, x1] * fx
+    return a * (1.0 - fy) + b * fy
+
+
+@numba.njit(cache=True)
+def _sample_many(grey, x, y, out):
+    for i in range(x.shape[0]):
+        out[i] = _bilinear(grey, x[i], y[i])
+
+
+@numba.njit(cache=True)
+def _median_small(buf, n):
+    for i in range(1, n):  # insertion sort (n is a handful of samples)
+        v = buf[i]
+        j = i - 1
+        while j >= 0 and buf[j] > v:
+            buf[j + 1] = buf[j]
+            j -= 1
+        buf[j + 1] = v
+    if n % 2:
+        return buf[n // 2]
+    return 0.5 * (buf[n // 2 - 1] + buf[n // 2])
+
+
+@numba.njit(cache=True)
+def _profile_edges(grey, pts, nrm, s, centre_half, outer, contrast, lo, hi, ok):
+    """Sub-pixel edges of the dark run across the normal at every point (see :func:`_edges`)."""
+    k = pts.shape[0]
+    m = s.shape[0]
+    mid = m // 2
+    ds = s[1] - s[0]
+    v = np.empty(m)
+    buf = np.empty(outer)
+    for p in range(k):
+        for i in range(m):
+            v[i] = _bilinear(grey, pts[p, 0] + s[i] * nrm[p, 0], pts[p, 1] + s[i] * nrm[p, 1])
+        imin = mid - centre_half
+        for i in range(mid - centre_half, mid + centre_half + 1):
+            if v[i] < v[imin]:
+                imin = i
+        inside = v[imin]
+        for i in range(outer):
+            buf[i] = v[i]
+        out_lo = _median_small(buf, outer)
+        for i in range(outer):
+            buf[i] = v[m - outer + i]
+        out_hi = _median_small(buf, outer)
+        hl_lo = 0.5 * (inside + out_lo)
+        hl_hi = 0.5 * (inside + out_hi)
+        i_lo = -1
+        for i in range(imin - 1, -1, -1):
+            if v[i] >= hl_lo:
+                i_lo = i
+                break
+        i_hi = -1
+        for i in range(imin + 1, m):
+            if v[i] >= hl_hi:
+                i_hi = i
+                break
+        ok[p] = i_lo >= 0 and i_hi >= 0 and inside < contrast * min(out_lo, out_hi)
+        if i_lo >= 0:
+            i_lo = min(i_lo, m - 2)
+            a, b = v[i_lo], v[i_lo + 1]
+            f = (a - hl_lo) / (a - b) if a != b else a - hl_lo
+            lo[p] = s[i_lo] + min(max(f, 0.0), 1.0) * ds
+        if i_hi >= 0:
+            i_hi = max(i_hi, 1)
+            a, b = v[i_hi - 1], v[i_hi]
+            f = (hl_hi - a) / (b - a) if b != a else hl_hi - a
+            hi[p] = s[i_hi - 1] + min(max(f, 0.0), 1.0) * ds
+
+
+def _percentile75(v: np.ndarray) -> float:
+    """``np.percentile(v, 75)`` (linear interpolation) without its per-call overhead."""
+    srt = np.sort(v.astype(float))
+    pos = 0.75 * (len(srt) - 1)
+    i = int(pos)
+    return float(srt[i] + (pos - i) * (srt[min(i + 1, len(srt) - 1)] - srt[i]))
 
 
 def _edges(v: np.ndarray, s: np.ndarray, centre_half: int, outer: int, contrast: float):
-    """Sub-pixel edge offsets of the dark run in each profile row of ``v``.
+    """Sub-pixel edge offsets of the dark run in each profile row of ``v`` (the array-code
+    statement of the rule; :func:`_profile_edges` is the compiled one the extractor runs, and
+    ``tests/test_centreline.py`` checks they agree).
 
     Returns (lo, hi, ok): offsets (same units as ``s``) of the two half-level crossings.
     """
@@ -209,13 +378,10 @@ def centreline_points(image: np.ndarray, *, step_px: float = 3.0, contrast: floa
         if best is None or area > best[0]:
             best = (area, k, rect)
     _, lab, (x0, y0, bw, bh) = best
-    comp = fill[1 + y0:1 + y0 + bh, 1 + x0:1 + x0 + bw] == lab
     # 3. coarse centre per column (half resolution -> full resolution)
-    count = comp.sum(axis=0)
-    ysum = (comp * np.arange(bh)[:, None]).sum(axis=0)
-    good = count > 0
-    cx = (np.flatnonzero(good) + x0 + 0.5) * 2 - 0.5
-    cy = (ysum[good] / count[good] + y0 + 0.5) * 2 - 0.5
+    cols, rows = _column_centres(fill, lab, x0, y0, bw, bh)
+    cx = (cols + x0 + 0.5) * 2 - 0.5
+    cy = (rows + y0 + 0.5) * 2 - 0.5
     coarse = np.stack([cx, cy], axis=1)
     if len(coarse) < 3:
         raise CatheterNotFoundError(f"the dark object at the left border is only {len(coarse)} "
@@ -230,10 +396,10 @@ def centreline_points(image: np.ndarray, *, step_px: float = 3.0, contrast: floa
     for it in range(int(refine_iterations)):
         t = _tangents(pts, smooth_half)
         n = np.stack([-t[:, 1], t[:, 0]], axis=1)
-        px = pts[:, :1] + s[None, :] * n[:, :1]
-        py = pts[:, 1:] + s[None, :] * n[:, 1:]
-        v = _sample(grey, px, py)
-        lo, hi, ok = _edges(v, s, centre_half, outer, contrast)
+        lo, hi = np.zeros(len(pts)), np.zeros(len(pts))
+        ok = np.zeros(len(pts), dtype=np.bool_)
+        _profile_edges(grey, np.ascontiguousarray(pts), np.ascontiguousarray(n), s, centre_half,
+                       outer, float(contrast), lo, hi, ok)
         widths = hi - lo
         ok &= (widths >= min_width_px) & (widths <= max_width_px)
         if ok.sum() < 2:
@@ -255,7 +421,7 @@ def centreline_points(image: np.ndarray, *, step_px: float = 3.0, contrast: floa
     # samples at its far end, which can land on another dark object (a distractor a few shaft
     # widths past the tip made the tip collapse onto the last centre). It is the background
     # level while the cap and any such object cover less than a quarter of the profile.
-    outside = float(np.percentile(va, 75))
+    outside = _percentile75(va)
     hl = 0.5 * (inside + outside)
     above = np.flatnonzero(va >= hl)
     if len(above) and above[0] > 0:
