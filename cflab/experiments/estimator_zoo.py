@@ -61,7 +61,7 @@ def zoo_split(n: int, seed: int = 0):
 
 # ---------------------------------------------------------------------------- frame cache
 def _cache_path(ds, cache_dir) -> Path:
-    return Path(cache_dir) / f"zoo_frames_{ds.fingerprint()[:16]}.npz"
+    return Path(cache_dir) / f"zoo_frames_v2_{ds.fingerprint()[:16]}.npz"
 
 
 def load_frames(ds, cache_dir=None, n_jobs: int = 2) -> Frames:
@@ -69,16 +69,17 @@ def load_frames(ds, cache_dir=None, n_jobs: int = 2) -> Frames:
     path = None if cache_dir is None else _cache_path(ds, cache_dir)
     if path is not None and path.is_file():
         with np.load(path, allow_pickle=False) as z:
-            obs = []
+            # each z[key] reads (and decompresses) the whole array: read every one once
+            small, size, width = z["small"], tuple(int(v) for v in z["size"]), z["width"]
             lists = {k: _split_ragged(z[f"{k}_pts"], z[f"{k}_len"])
                      for k in ("centre", *[f"a1_{s}" for s in A1_SKIPS])}
-            for i in range(len(z["small"])):
-                obs.append({"small": z["small"][i], **{k: v[i] for k, v in lists.items()}})
-            return Frames(obs, tuple(int(v) for v in z["size"]))
+        obs = [{"small": small[i], "width": width[i], **{k: v[i] for k, v in lists.items()}}
+               for i in range(len(small))]
+        return Frames(obs, size)
     fr = Frames.from_dataset(ds, n_jobs=n_jobs)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {"small": fr.small, "size": np.array(fr.image_size)}
+        arrays = {"small": fr.small, "size": np.array(fr.image_size), "width": fr.width_px}
         for k, lst in (("centre", fr.centre), *[(f"a1_{s}", fr.a1[s]) for s in A1_SKIPS]):
             arrays[f"{k}_pts"], arrays[f"{k}_len"] = _join_ragged(lst)
         np.savez(path, **arrays)

@@ -22,8 +22,10 @@ tangent in the image, counter-clockwise as seen (toward image up) from image +x.
 is parallel to the image plane; ``roll_rad`` is the camera's roll about its optical axis (the
 angle of the plane's x axis in the undistorted image, counter-clockwise as seen).
 
-Optional in both: ``stiffening_m`` (0), ``diameter_m`` (0: the visible tip is the end of the
-centreline; else the rounded cap ends one radius further), ``contact`` =
+Optional in both: ``stiffening_m`` (0), ``diameter_m`` (the rounded tip cap ends one radius
+beyond the end of the centreline; 0: the visible tip is the end of the centreline; not given:
+the physics estimators measure the radius in each frame, as half the shaft's median width
+across the centreline's normal profiles), ``contact`` =
 ``{"face_angle_deg": 55.0, "mu": 0.1}`` (the face the tip pushes on, as in
 ``cflab.config.ContactConfig``: the force then lies in that friction cone).
 """
@@ -57,7 +59,7 @@ class RigGeometry:
     ei_Nm2: float
     base_px: tuple[float, float]
     stiffening_m: float = 0.0
-    diameter_m: float = 0.0
+    diameter_m: float | None = None
     px_per_m: float | None = None
     base_angle_rad: float = 0.0
     camera: CameraModel | None = None
@@ -73,6 +75,8 @@ class RigGeometry:
                 raise ValueError(f"geometry.{name} must be > 0, got {v!r}")
         for name in ("stiffening_m", "diameter_m"):
             v = getattr(self, name)
+            if v is None and name == "diameter_m":
+                continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"geometry.{name} must be >= 0, got {v!r}")
         b = tuple(float(c) for c in self.base_px)
@@ -95,9 +99,10 @@ class RigGeometry:
         return self.face_angle_deg is not None and self.mu is not None
 
     @property
-    def tip_cap_m(self) -> float:
-        """Distance from the end of the centreline to the visible tip, m."""
-        return 0.5 * self.diameter_m
+    def tip_cap_m(self) -> float | None:
+        """Distance from the end of the centreline to the visible tip, m (None: not given, to
+        be measured in the image)."""
+        return None if self.diameter_m is None else 0.5 * self.diameter_m
 
     def to_plane(self, uv_px) -> np.ndarray:
         """(n, 2) pixels (x right, y down) → (n, 2) bending-plane metres (x along the clamped
@@ -140,7 +145,9 @@ class RigGeometry:
     # ------------------------------------------------------------------ serialisation
     def to_dict(self) -> dict:
         d = {"length_m": self.length_m, "ei_Nm2": self.ei_Nm2, "base_px": list(self.base_px),
-             "stiffening_m": self.stiffening_m, "diameter_m": self.diameter_m}
+             "stiffening_m": self.stiffening_m}
+        if self.diameter_m is not None:
+            d["diameter_m"] = self.diameter_m
         if self.camera is None:
             d.update(px_per_m=self.px_per_m, base_angle_rad=self.base_angle_rad)
         else:

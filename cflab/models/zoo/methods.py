@@ -31,7 +31,14 @@ import numpy as np
 from cflab import __version__
 from cflab._io import atomic_write_text
 from cflab.models.zoo.geometry import RigGeometry, load_geometry
-from cflab.models.zoo.observe import DOWNSAMPLE, Frames, as_frames, observe_frame, shaft_points
+from cflab.models.zoo.observe import (
+    DOWNSAMPLE,
+    Frames,
+    as_frames,
+    observe_frame,
+    shaft_observation,
+    shaft_points,
+)
 from cflab.models.zoo.physics import InverseElastica
 
 __all__ = ["METHODS", "ZooEstimator", "make_estimator", "load_estimator", "is_zoo_folder",
@@ -426,16 +433,26 @@ class ElasticaEstimator(ZooEstimator):
         self.pose_ = np.zeros(3)  # dx (m), dy (m), angle (rad) of the clamp in the plane
 
     def _solver(self):
+        """The inverse solver of the current geometry and EI factor (built once: it holds the
+        table of starting forces)."""
         g = self.geometry
         contact = self.params["use_contact"] and g.has_contact
-        return InverseElastica(g.length_m, g.ei_Nm2 * self.ei_factor_, g.stiffening_m,
-                               g.tip_cap_m, self.params["sigma_px"] * g.metres_per_px(),
-                               face_angle_deg=g.face_angle_deg if contact else None,
-                               mu=g.mu if contact else None)
+        key = (id(g), g, self.ei_factor_, self.params["sigma_px"], contact)
+        cached = self.__dict__.get("_solver_cache")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        inv = InverseElastica(g.length_m, g.ei_Nm2 * self.ei_factor_, g.stiffening_m,
+                              g.tip_cap_m or 0.0, self.params["sigma_px"] * g.metres_per_px(),
+                              face_angle_deg=g.face_angle_deg if contact else None,
+                              mu=g.mu if contact else None)
+        self._solver_cache = (key, inv)
+        return inv
 
-    def _observe(self, centre):
-        P, T = shaft_points(centre, self.geometry)
-        return _apply_pose(P, T, self.pose_)
+    def _observe(self, frames, i):
+        P, T, cap, visible = shaft_observation(frames.centre[i], frames.width_px[i],
+                                               frames.image_size, self.geometry)
+        P, T = _apply_pose(P, T, self.pose_)
+        return P, T, cap, visible
 
     def _fit(self, frames, y, val):
         self.n_params_ = 0
@@ -447,31 +464,47 @@ class ElasticaEstimator(ZooEstimator):
         idx = np.arange(len(y))
         if len(idx) > self.params["refine_frames"]:
             idx = np.sort(rng.choice(idx, self.params["refine_frames"], replace=False))
-        raw = [shaft_points(frames.centre[i], self.geometry) for i in idx]
+        obs = [shaft_observation(frames.centre[i], frames.width_px[i], frames.image_size,
+                                 self.geometry) for i in idx]
         g = self.geometry
-        scale = g.metres_per_px()
+        inv = InverseElastica(g.length_m, g.ei_Nm2, g.stiffening_m,
+                              sigma_m=self.params["sigma_px"] * g.metres_per_px())
+        sigma_N = 0.003  # residual scale (a label's noise): only scales the robust loss
+
+        def unpack(q):
+            return math.exp(q[0]), np.array([q[1] * 1e-3, q[2] * 1e-3, q[3] * 1e-2])
 
         def resid(q):
-            inv = InverseElastica(g.length_m, g.ei_Nm2 * math.exp(q[0]), g.stiffening_m,
-                                  g.tip_cap_m)
-            pose = np.array([q[1] * 1e-3, q[2] * 1e-3, q[3] * 1e-2])
+            ei_f, pose = unpack(q)
+            inv.ei_Nm2 = g.ei_Nm2 * ei_f
             rs = []
-            for (P, T), i in zip(raw, idx):
+            for (P, T, cap, vis), i in zip(obs, idx):
                 Pp, Tp = _apply_pose(P, T, pose)
-                rs.append(inv.residuals(Pp, Tp, y[i]))
-            return np.concatenate(rs) / scale
+                f = inv.fit(Pp, Tp, cap_m=cap, tip_visible=vis).force_N
+                rs.append((f - y[i]) / sigma_N if np.all(np.isfinite(f)) else np.full(2, 30.0))
+            return np.concatenate(rs)
 
-        sol = least_squares(resid, np.zeros(4), method="lm", x_scale=1.0, max_nfev=200)
-        self.ei_factor_ = float(math.exp(sol.x[0]))
-        self.pose_ = np.array([sol.x[1] * 1e-3, sol.x[2] * 1e-3, sol.x[3] * 1e-2])
+        r0 = resid(np.zeros(4))
+        sol = least_squares(resid, np.zeros(4), loss="soft_l1", f_scale=3.0,
+                            diff_step=1e-3, max_nfev=40)
+        before = float(np.mean(np.abs(r0))) * sigma_N
+        after = float(np.mean(np.abs(sol.fun))) * sigma_N
+        if after >= before:  # no better on its own labelled frames: keep the given geometry
+            sol.x[:] = 0.0
+        self.ei_factor_, self.pose_ = unpack(sol.x)
         self.n_params_ = 4
         self.meta.update(ei_factor=self.ei_factor_, clamp_pose=self.pose_.tolist(),
-                         refine_rms_px=float(np.sqrt(np.mean(sol.fun ** 2))))
+                         refine_frames=int(len(idx)), refine_mae_before_N=before,
+                         refine_mae_after_N=after)
 
     def fit_frames(self, frames):
         """Per-frame :class:`~cflab.models.zoo.physics.FrameFit` results."""
         inv = self._solver()
-        return [inv.fit(*self._observe(c)) for c in frames.centre]
+        out = []
+        for i in range(len(frames)):
+            P, T, cap, visible = self._observe(frames, i)
+            out.append(inv.fit(P, T, cap_m=cap, tip_visible=visible))
+        return out
 
     def _predict_frames(self, frames):
         return np.array([f.force_N for f in self.fit_frames(frames)])

@@ -1,9 +1,10 @@
 """What the zoo's estimators see of a frame, computed once per frame and shared by all of them.
 
 :class:`Frames` holds, per frame: the sub-pixel centreline (:func:`cflab.vision.centreline_points`,
-px, the last point the visible tip), Algorithm 1's points at skip 10 and 5 (the thesis's
-features) and a 4× area-down-sampled copy of the frame (the CNN's input). Extraction runs through
-joblib (``n_jobs`` processes; any joblib backend — see README "Sweeps that scale out").
+px, the last point the visible tip, or where the shaft leaves the frame) and the shaft's width,
+Algorithm 1's points at skip 10 and 5 (the thesis's features) and a 4× area-down-sampled copy
+of the frame (the CNN's input). Extraction runs through joblib (``n_jobs`` processes; any joblib
+backend — see README "Sweeps that scale out").
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ import numpy as np
 from cflab._validation import as_grey
 from cflab.exceptions import CatheterNotFoundError
 
-__all__ = ["Frames", "observe_frame", "as_frames", "DOWNSAMPLE", "shaft_points"]
+__all__ = ["Frames", "observe_frame", "as_frames", "DOWNSAMPLE", "shaft_points", "tip_in_view",
+           "shaft_observation"]
 
 log = logging.getLogger(__name__)
 
@@ -36,9 +38,10 @@ def observe_frame(image) -> dict:
     out = {"small": cv2.resize(grey, (w // DOWNSAMPLE, h // DOWNSAMPLE),
                                interpolation=cv2.INTER_AREA)}
     try:
-        out["centre"] = centreline_points(grey)
+        out["centre"], dbg = centreline_points(grey, debug=True)
+        out["width"] = float(np.median(dbg["widths_px"]))
     except CatheterNotFoundError:
-        out["centre"] = None
+        out["centre"], out["width"] = None, float("nan")
     for skip in A1_SKIPS:
         try:
             out[f"a1_{skip}"] = algorithm1_points_fast(grey, skip, 100)
@@ -61,6 +64,8 @@ class Frames:
     Attributes
     ----------
     centre : list of (k, 2) arrays or None
+    width_px : (n,) array
+        Median shaft width across the centreline's normal profiles, px (NaN: not found).
     a1 : dict skip → list of (k, 2) arrays or None
     small : (n, H/4, W/4) uint8
     image_size : (W, H)
@@ -68,6 +73,7 @@ class Frames:
 
     def __init__(self, obs: list[dict], image_size):
         self.centre = [o["centre"] for o in obs]
+        self.width_px = np.array([o.get("width", np.nan) for o in obs], dtype=float)
         self.a1 = {s: [o[f"a1_{s}"] for o in obs] for s in A1_SKIPS}
         self.small = np.stack([o["small"] for o in obs]) if obs else np.zeros((0, 1, 1), np.uint8)
         self.image_size = tuple(image_size)
@@ -79,6 +85,7 @@ class Frames:
         idx = np.asarray(idx, dtype=int)
         f = Frames.__new__(Frames)
         f.centre = [self.centre[i] for i in idx]
+        f.width_px = self.width_px[idx]
         f.a1 = {s: [v[i] for i in idx] for s, v in self.a1.items()}
         f.small = self.small[idx]
         f.image_size = self.image_size
@@ -151,3 +158,41 @@ def shaft_points(centre_px, geometry, x_min_m: float = 0.002):
     body = pl[:-1]
     body = body[body[:, 0] >= x_min_m]
     return body, tip
+
+
+#: A centreline ending this close to the frame's border (px) left the frame: its last point is
+#: where the shaft leaves the view, not the tip.
+BORDER_PX = 3.0
+
+
+def tip_in_view(centre_px, image_size) -> bool:
+    """Whether the centreline's last point is the visible tip (not the frame's border)."""
+    w, h = image_size
+    x, y = centre_px[-1]
+    return bool(BORDER_PX <= y <= h - 1 - BORDER_PX and x <= w - 1 - BORDER_PX)
+
+
+def shaft_observation(centre_px, width_px, image_size, geometry, x_min_m: float = 0.002):
+    """What the physics estimators fit: ``(P, T, cap_m, tip_visible)`` in bending-plane metres.
+
+    ``cap_m`` is the geometry's tip cap (one shaft radius) or, when the geometry does not give
+    the diameter, half the frame's measured shaft width. When the centreline leaves the frame
+    (:func:`tip_in_view` false) its last point is not the tip: ``tip_visible`` is False and the
+    points within two shaft widths of the border (their normal profiles reach past it) are
+    dropped.
+    """
+    cap = geometry.tip_cap_m
+    if cap is None:
+        cap = 0.5 * float(width_px) * geometry.metres_per_px() if np.isfinite(width_px) else 0.0
+    visible = tip_in_view(centre_px, image_size)
+    c = np.asarray(centre_px, dtype=float)
+    if not visible:
+        w, h = image_size
+        margin = 2.0 * (float(width_px) if np.isfinite(width_px) else 10.0)
+        near = ((c[:, 1] < margin) | (c[:, 1] > h - 1 - margin) | (c[:, 0] > w - 1 - margin))
+        near[: max(1, len(c) // 2)] = False  # only the end of the shaft
+        keep = ~near
+        keep[-1] = True
+        c = c[keep]
+    P, T = shaft_points(c, geometry, x_min_m)
+    return P, T, cap, visible

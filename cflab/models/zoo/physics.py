@@ -25,9 +25,14 @@ import math
 import numba
 import numpy as np
 
-from cflab.mechanics_model import DEFAULT_STEPS, _solve
+from cflab.mechanics_model import _solve
 
-__all__ = ["InverseElastica", "FrameFit"]
+__all__ = ["InverseElastica", "FrameFit", "INVERSE_STEPS"]
+
+#: RK4 steps of the forward model inside the fit: half of :data:`DEFAULT_STEPS` halves the
+#: cost per iteration; the model's error stays ~1e-6 L (0.06 µm on a 60 mm shaft), far below
+#: the centreline's ~0.1 px (~25 µm) point noise (``tests/test_zoo.py`` checks the recovery).
+INVERSE_STEPS = 32
 
 
 @numba.njit(cache=True)
@@ -43,16 +48,26 @@ def _total_sens(sens, d0, dfx, dfy, dn, dth):
 
 
 @numba.njit(cache=True)
-def _residuals(nodes, dn, dth, P, T, cap, r, J):
-    """Residuals (obs − model) and model Jacobian rows d model / dF, unscaled (metres)."""
+def _residuals(nodes, dn, dth, P, T, cap, use_tip, r, J):
+    """Residuals (obs − model) and model Jacobian rows d model / dF, unscaled (metres).
+
+    The points are ordered from the clamp, so each one's closest segment is searched from the
+    previous point's a few segments back, and the search stops once the segments' start nodes
+    are farther than the best distance plus a segment length for three segments in a row (the
+    model curve does not come back: tip angles stay below 180°). Without ``use_tip`` (the shaft
+    leaves the frame) the two tip rows are zero.
+    """
     n_seg = nodes.shape[0] - 1
     K = P.shape[0]
+    hseg = math.hypot(nodes[1, 0] - nodes[0, 0], nodes[1, 1] - nodes[0, 1])
+    jprev = 0
     for k in range(K):
         px, py = P[k, 0], P[k, 1]
         best = 1e300
         bj = 0
         bt = 0.0
-        for j in range(n_seg):
+        worse = 0
+        for j in range(max(jprev - 3, 0), n_seg):
             ax, ay = nodes[j, 0], nodes[j, 1]
             ex, ey = nodes[j + 1, 0] - ax, nodes[j + 1, 1] - ay
             ll = ex * ex + ey * ey
@@ -68,6 +83,12 @@ def _residuals(nodes, dn, dth, P, T, cap, r, J):
                 best = d2
                 bj = j
                 bt = t
+                worse = 0
+            elif math.hypot(px - ax, py - ay) > math.sqrt(best) + hseg:
+                worse += 1
+                if worse >= 3:
+                    break
+        jprev = bj
         ax, ay = nodes[bj, 0], nodes[bj, 1]
         ex, ey = nodes[bj + 1, 0] - ax, nodes[bj + 1, 1] - ay
         ln = math.sqrt(ex * ex + ey * ey)
@@ -81,6 +102,12 @@ def _residuals(nodes, dn, dth, P, T, cap, r, J):
             gy = (1.0 - bt) * dn[bj, 1, p] + bt * dn[bj + 1, 1, p]
             J[k, p] = nx * gx + ny * gy
     # tip (nodes[:, 2] is the tangent angle)
+    if not use_tip:
+        for q in range(2):
+            r[K + q] = 0.0
+            J[K + q, 0] = 0.0
+            J[K + q, 1] = 0.0
+        return
     th = nodes[n_seg, 2]
     c, s = math.cos(th), math.sin(th)
     r[K] = T[0] - (nodes[n_seg, 0] + cap * c)
@@ -110,7 +137,8 @@ def _cost(r, K, sigma, F0, F1, prior, tf, st):
 
 
 @numba.njit(cache=True)
-def _fit_frame(P, T, cap, L, ei, a, n, F_init, sigma, prior, nf, tf, mu, max_iter, out):
+def _fit_frame(P, T, cap, use_tip, L, ei, a, n, F_init, m0_init, use_m0, sigma, prior, nf, tf,
+               mu, max_iter, out):
     """Levenberg–Marquardt on F. out: F0, F1, m0, ok, iterations, rss_shape, A_shape (3),
     A_full (3) (upper triangles of the normal matrices, whitened)."""
     K = P.shape[0]
@@ -121,11 +149,11 @@ def _fit_frame(P, T, cap, L, ei, a, n, F_init, sigma, prior, nf, tf, mu, max_ite
     r = np.empty(K + 2)
     J = np.empty((K + 2, 2))
     F0, F1 = F_init[0], F_init[1]
-    m0, ok = _forward(F0, F1, L, ei, a, n, 0.0, False, nodes3, sens, dn, dth)
+    m0, ok = _forward(F0, F1, L, ei, a, n, m0_init, use_m0, nodes3, sens, dn, dth)
     if not ok:
         out[3] = 0.0
         return
-    _residuals(nodes3, dn, dth, P, T, cap, r, J)
+    _residuals(nodes3, dn, dth, P, T, cap, use_tip, r, J)
     lam = 1e-3
     it = 0
     a00 = a01 = a11 = 0.0
@@ -167,7 +195,7 @@ def _fit_frame(P, T, cap, L, ei, a, n, F_init, sigma, prior, nf, tf, mu, max_ite
             m_try, ok_try = _forward(F0 + d0, F1 + d1, L, ei, a, n, m0, True, nodes3, sens, dn,
                                      dth)
             if ok_try:
-                _residuals(nodes3, dn, dth, P, T, cap, r, J)
+                _residuals(nodes3, dn, dth, P, T, cap, use_tip, r, J)
                 c_try = _cost(r, K, sigma, F0 + d0, F1 + d1, prior, tf, st)
                 if c_try <= cost:
                     F0 += d0
@@ -181,9 +209,9 @@ def _fit_frame(P, T, cap, L, ei, a, n, F_init, sigma, prior, nf, tf, mu, max_ite
         if not accepted:
             # restore the model at the current F (residuals/Jacobian of the last trial)
             _forward(F0, F1, L, ei, a, n, m0, True, nodes3, sens, dn, dth)
-            _residuals(nodes3, dn, dth, P, T, cap, r, J)
+            _residuals(nodes3, dn, dth, P, T, cap, use_tip, r, J)
             break
-        if max(abs(d0), abs(d1)) < 1e-7:
+        if max(abs(d0), abs(d1)) < 1e-6:  # 0.001 mN
             break
     # final normal matrices at the solution
     a00 = a01 = a11 = 0.0
@@ -206,7 +234,7 @@ def _fit_frame(P, T, cap, L, ei, a, n, F_init, sigma, prior, nf, tf, mu, max_ite
 
 
 @numba.njit(cache=True)
-def _forward_residuals(P, T, cap, L, ei, a, n, F0, F1, r):
+def _forward_residuals(P, T, cap, use_tip, L, ei, a, n, F0, F1, r):
     """Residuals (K + 2, metres) of the model with a known force (for calibration fits)."""
     nodes3 = np.empty((n + 1, 3))
     sens = np.empty((n + 1, 3, 3))
@@ -217,7 +245,25 @@ def _forward_residuals(P, T, cap, L, ei, a, n, F0, F1, r):
     if not ok:
         r[:] = 1.0
         return
-    _residuals(nodes3, dn, dth, P, T, cap, r, J)
+    _residuals(nodes3, dn, dth, P, T, cap, use_tip, r, J)
+
+
+@numba.njit(cache=True)
+def _nearest_curve(curves, j, f, pts, tie):
+    """Index of the tabulated curve nearest (sum of squares) to ``pts`` at nodes ``j + f``."""
+    best, bi = 1e300, 0
+    for c in range(curves.shape[0]):
+        d2 = tie[c]
+        for k in range(pts.shape[0]):
+            jk, fk = j[k], f[k]
+            mx = curves[c, jk, 0] * (1.0 - fk) + curves[c, jk + 1, 0] * fk
+            my = curves[c, jk, 1] * (1.0 - fk) + curves[c, jk + 1, 1] * fk
+            d2 += (mx - pts[k, 0]) ** 2 + (my - pts[k, 1]) ** 2
+            if d2 >= best:
+                break
+        if d2 < best:
+            best, bi = d2, c
+    return bi
 
 
 class FrameFit:
@@ -263,7 +309,7 @@ class InverseElastica:
     """
 
     def __init__(self, length_m, ei_Nm2, stiffening_m=0.0, cap_m=0.0, sigma_m=5e-6,
-                 face_angle_deg=None, mu=None, n_steps=DEFAULT_STEPS, max_iter=30):
+                 face_angle_deg=None, mu=None, n_steps=INVERSE_STEPS, max_iter=30):
         self.length_m = float(length_m)
         self.ei_Nm2 = float(ei_Nm2)
         self.stiffening_m = float(stiffening_m)
@@ -277,37 +323,109 @@ class InverseElastica:
         self.tf = np.array([math.cos(ang), math.sin(ang)])
         self.mu = float(mu or 0.0)
 
-    def initial_force(self, T) -> np.ndarray:
-        """Small-deflection guess from the tip's lateral offset (3 EI y / L³)."""
-        fy = 3.0 * self.ei_Nm2 * float(T[1]) / self.length_m ** 3
-        if self.prior and abs(self.nf[1]) > 0.2:
-            return fy / self.nf[1] * self.nf
-        return np.array([0.0, fy])
+    def initial_force(self, P, T, cap_m=0.0, tip_visible=True) -> np.ndarray:
+        """Starting force of the fit: the tabulated force (:meth:`_table`) whose curve is
+        nearest to eight of the observed points (and the tip, when visible) at their arc
+        lengths. It replaces the small-deflection guess ``3 EI y / L³``: from there the fit
+        often ended in another, wrong minimum along the weakly identified axial direction
+        (49.5 vs 7.0 mN axial MAE on the other-software folder); the tip alone does not do
+        either (two forces put the tip at the same place with different end angles)."""
+        F, curves, tie, _ = self._table()
+        n = curves.shape[1] - 1
+        pick = np.linspace(0, len(P) - 1, 8).astype(np.int64)
+        pts = P[pick]
+        seg = np.hypot(*np.diff(P, axis=0).T)
+        s_pts = np.concatenate([[0.0], np.cumsum(seg)])[pick] + float(np.hypot(*P[0]))
+        if tip_visible:
+            t = T - P[-1]
+            dist = float(np.hypot(*t)) or 1.0
+            end = T - cap_m * t / dist
+            pts = np.vstack([pts, end])
+            s_pts = np.append(s_pts, s_pts[-1] + max(dist - cap_m, 0.0))
+        u = np.clip(s_pts / self.length_m, 0.0, 1.0) * n
+        j = np.minimum(u.astype(np.int64), n - 1)
+        return F[self._nearest(curves, j, u - j, pts, tie)].copy()
 
-    def fit(self, P, T, F_init=None) -> FrameFit:
-        """Fit one frame: ``P`` (K, 2) shaft points and ``T`` (2,) visible tip, metres."""
+    def _nearest(self, curves, j, f, pts, tie) -> int:
+        i = _nearest_curve(curves, j, f, np.ascontiguousarray(pts), tie)
+        self._last_m0 = float(self._table()[3][i])  # the tabulated base moment: a warm start
+        return i
+
+    def _table(self):
+        """Forces on rays from zero (24 directions × 12 magnitudes ``|F| L²/EI`` up to 3) and
+        their curves (32 RK4 steps), each ray solved by continuation from the unloaded rod
+        (the branch the fit follows); built once per solver (~300 warm solves)."""
+        tab = self.__dict__.get("_tab")
+        if tab is None:
+            F, curves, m0s = [], [], []
+            nodes, sens = np.empty((33, 3)), np.empty((33, 3, 3))
+            for ang in np.linspace(0.0, 2 * np.pi, 24, endpoint=False):
+                m0 = None
+                for mag in np.linspace(0.25, 3.0, 12) * self._scale():
+                    f = (mag * math.cos(ang), mag * math.sin(ang))
+                    m0, ok, *_ = _solve(f[0], f[1], self.length_m, self.ei_Nm2,
+                                        self.stiffening_m, 32, 0.0 if m0 is None else m0,
+                                        m0 is not None, nodes, sens, 1e-12)
+                    if not ok:
+                        break
+                    F.append(f)
+                    curves.append(nodes[:, :2].copy())
+                    m0s.append(m0)
+            F.append((0.0, 0.0))
+            m0s.append(0.0)
+            curves.append(np.stack([np.linspace(0, self.length_m, 33), np.zeros(33)], axis=1))
+            F = np.array(F) / self._scale()
+            # ties (a straight shaft: every axial force) go to the smallest force
+            tie = (1e-4 * self.length_m) ** 2 * (F ** 2).sum(axis=1)
+            tab = (F, np.ascontiguousarray(np.array(curves)), tie,
+                   np.array(m0s) * self.length_m / self.ei_Nm2,
+                   (self.length_m, self.stiffening_m))
+            self._tab = tab
+        # stored in units of EI/L² (forces) and EI/L (moments): the elastica depends on F L²/EI
+        # only (also with the stiffening, M/EI = κ(1 + a|κ|)), so a changed EI reuses the table
+        if tab[4] != (self.length_m, self.stiffening_m):
+            del self._tab
+            return self._table()
+        return (tab[0] * self._scale(), tab[1], tab[2], tab[3] * self.ei_Nm2 / self.length_m)
+
+    def _scale(self) -> float:
+        return self.ei_Nm2 / self.length_m ** 2
+
+    def fit(self, P, T, F_init=None, *, cap_m=None, tip_visible=True) -> FrameFit:
+        """Fit one frame: ``P`` (K, 2) shaft points and ``T`` (2,) visible tip, metres.
+
+        ``cap_m`` overrides the solver's tip cap for this frame (a measured shaft radius);
+        ``tip_visible=False`` (the shaft leaves the frame: ``T`` is where) fits the points only.
+        """
         P = np.ascontiguousarray(P, dtype=float)
         T = np.asarray(T, dtype=float)
-        F0 = self.initial_force(T) if F_init is None else np.asarray(F_init, float)
+        cap = self.cap_m if cap_m is None else float(cap_m)
+        if F_init is None:
+            F0, m0, use_m0 = self.initial_force(P, T, cap, tip_visible), self._last_m0, True
+        else:
+            F0, m0, use_m0 = np.asarray(F_init, float), 0.0, False
         out = np.zeros(12)
-        _fit_frame(P, T, self.cap_m, self.length_m, self.ei_Nm2, self.stiffening_m,
-                   self.n_steps, F0, self.sigma_m, self.prior, self.nf, self.tf, self.mu,
-                   self.max_iter, out)
+        _fit_frame(P, T, cap, bool(tip_visible), self.length_m, self.ei_Nm2, self.stiffening_m,
+                   self.n_steps, F0, m0, use_m0, self.sigma_m, self.prior, self.nf, self.tf,
+                   self.mu, self.max_iter, out)
         if out[3] == 0.0:
             nan2 = np.full(2, np.nan)
             return FrameFit(nan2, nan2, nan2, np.nan, np.nan, 0, False)
-        dof = max(len(P) + 2 - 2, 1)
+        n_res = len(P) + (2 if tip_visible else 0)
+        dof = max(n_res - 2, 1)
         s2 = max(out[5] / dof, 1e-12)
         std_shape, corr = _cov(out[6], out[7], out[8], s2)
         std, _ = _cov(out[9], out[10], out[11], s2)
-        rms = math.sqrt(out[5] / (len(P) + 2)) * self.sigma_m
+        rms = math.sqrt(out[5] / max(n_res, 1)) * self.sigma_m
         return FrameFit(out[:2].copy(), std, std_shape, corr, rms, int(out[4]), True)
 
-    def residuals(self, P, T, force_N) -> np.ndarray:
-        """Shape residuals (K + 2,) in metres of the model with a known force."""
+    def residuals(self, P, T, force_N, *, cap_m=None, tip_visible=True) -> np.ndarray:
+        """Shape residuals (K + 2,) in metres of the model with a known force (the two tip
+        rows are zero without ``tip_visible``)."""
         P = np.ascontiguousarray(P, dtype=float)
         r = np.empty(len(P) + 2)
-        _forward_residuals(P, np.asarray(T, float), self.cap_m, self.length_m, self.ei_Nm2,
-                           self.stiffening_m, self.n_steps, float(force_N[0]),
+        cap = self.cap_m if cap_m is None else float(cap_m)
+        _forward_residuals(P, np.asarray(T, float), cap, bool(tip_visible), self.length_m,
+                           self.ei_Nm2, self.stiffening_m, self.n_steps, float(force_N[0]),
                            float(force_N[1]), r)
         return r
