@@ -204,3 +204,41 @@ def test_cli_lists_the_methods_and_trains_then_evaluates(other, tmp_path, capsys
                  "--out", str(tmp_path / "x")]) == 2
     with pytest.raises(SystemExit):
         main(["train", "--method", "nope", "--dataset", str(other), "--out", "x"])
+
+
+# ---------------------------------------------------------------------------- refusals
+def _garbage(img):
+    h, w = img.shape
+    rng = np.random.default_rng(21)
+    return {"all black": np.zeros((h, w), np.uint8), "all white": np.full((h, w), 255, np.uint8),
+            "uniform noise": rng.integers(0, 256, (h, w), dtype=np.uint8),
+            "double size": np.kron(img, np.ones((2, 2), np.uint8)),
+            "upside down": img[::-1].copy(), "shifted view": np.roll(img, 80, axis=0)}
+
+
+@pytest.mark.parametrize("method", ["poly_svr", "bezier_ann", "elastica", "elastica_residual",
+                                    "cnn"])
+def test_zoo_folders_refuse_what_the_workflow_refuses(method, other, other_frames, tmp_path):
+    """Issue 21's refusals for every zoo method, kept through save/load: another frame size
+    (FrameSizeError), no catheter, points that cannot be the shaft, a view unlike training."""
+    from cflab.dataset import load_dataset
+    from cflab.exceptions import (
+        CatheterNotFoundError,
+        FrameSizeError,
+        OutOfDistributionError,
+    )
+
+    ds = load_dataset(other)
+    kw = {"cnn": {"epochs": 2}, "elastica": {"refine": False}}.get(method, {})
+    est = make_estimator(method, geometry=other / "geometry.json", **kw)
+    est.fit(other_frames.subset(np.arange(36)), ds.forces_N[:36])
+    back = load_estimator(est.save(tmp_path / method))
+    assert back.meta["training_frames"]["image_size_px"] == list(other_frames.image_size)
+    good = ds.read_image(40)
+    for e in (est, back):
+        assert np.all(np.isfinite(e.predict_one(good)))
+        for kind, frame in _garbage(good).items():
+            with pytest.raises((CatheterNotFoundError, OutOfDistributionError)) as exc:
+                e.predict_one(frame)
+            if kind == "double size":
+                assert isinstance(exc.value, FrameSizeError)

@@ -8,7 +8,7 @@ frames; ``y`` the (n, 2) forces in N, read from the data set when omitted; ``val
 only ``cnn`` imports TensorFlow to load).
 
 ===================  =====================================================================
-``ann``              the chapter-4 estimator (Algorithm 1 skip 10 → one hidden layer, Keras)
+``ann``              the chapter-4 network on the sub-pixel centreline (10 px), scaled targets
 ``svr``              linear SVR per axis on Algorithm 1 skip 5 (Table 3.1 row 10)
 ``poly_svr``         polynomial y(x) of the calibrated centreline (+ tip) → RBF SVR per axis
 ``bezier_ann``       quintic Bézier control points of the calibrated centreline → small MLP
@@ -30,6 +30,7 @@ import numpy as np
 
 from cflab import __version__
 from cflab._io import atomic_write_text
+from cflab._validation import as_grey
 from cflab.models.zoo.geometry import RigGeometry, load_geometry
 from cflab.models.zoo.observe import (
     DOWNSAMPLE,
@@ -40,6 +41,7 @@ from cflab.models.zoo.observe import (
     shaft_points,
 )
 from cflab.models.zoo.physics import InverseElastica
+from cflab.vision.features import points_to_vector
 
 __all__ = ["METHODS", "ZooEstimator", "make_estimator", "load_estimator", "is_zoo_folder",
            "evaluate_zoo", "shape_features"]
@@ -107,7 +109,83 @@ class ZooEstimator:
         self._fit(frames, y, val)
         self.meta.update(method=self.method, n_train=int(len(y)),
                          fit_s=round(time.perf_counter() - t0, 3), cflab_version=__version__)
+        if not isinstance(self, _ThesisFeatureEstimator):  # those keep the workflow's own
+            self._record_training_frames(frames)
         return self
+
+    # ------------------------------------------------------------------ refusals
+    # The workflow's refusals (cflab.models.estimator, issue 21) for every zoo method: the
+    # training frames' profile of their centreline (resampled every GUARD_SKIP_PX px) is
+    # kept in zoo.json, and predict_one refuses a frame of another size (FrameSizeError), no
+    # catheter (CatheterNotFoundError), points that cannot be the shaft
+    # (ImplausibleFeaturesError) or a centreline outside the training envelope
+    # (OutOfDistributionError) with the same rules and margins, through a ForceEstimator
+    # holding only that profile (zero network: its checks, not its output, are used).
+    def _record_training_frames(self, frames):
+        from cflab.models.estimator import TrainingFrames
+
+        if len(frames) == 0:
+            self.meta.pop("training_frames", None)
+            self._guard = None
+            return
+        settings, X = _guard_vectors(frames.centre, None)
+        profile = TrainingFrames.from_features(X, settings, frames.image_size)
+        self.meta["training_frames"] = profile.to_dict()
+        self.meta["guard_settings"] = settings.to_dict()
+        self._guard = None
+
+    def _frame_guard(self):
+        g = self.__dict__.get("_guard")
+        if g is None and "guard_settings" in self.meta:
+            from cflab.models.estimator import ForceEstimator
+            from cflab.models.numpy_net import NumpyNet
+            from cflab.vision.features import FeatureSettings
+
+            st = FeatureSettings.from_dict(self.meta["guard_settings"])
+            d = st.dimension
+            g = ForceEstimator(st, np.zeros(d), np.ones(d),
+                               NumpyNet([np.zeros((d, 2))], [np.zeros(2)], [False]),
+                               meta={"training_frames": self.meta["training_frames"]})
+            self._guard = g
+        return g
+
+    def check_frame(self, image, centre=None):
+        """Refuse a frame unlike the training frames (see the notes above); returns its
+        centreline (px) when it passes."""
+        from cflab.exceptions import OutOfDistributionError
+        from cflab.vision.centreline import centreline_points
+
+        guard = self._frame_guard()
+        grey = self._check_size(image)
+        h = grey.shape[0]
+        if centre is None:
+            centre = centreline_points(grey)
+        if guard is not None:
+            pts = _guard_points(centre)
+            guard._check_geometry(pts, h)
+            reason = guard._envelope_reason(
+                points_to_vector(pts, guard.settings.n_points, "repeat"))
+            if reason:
+                raise OutOfDistributionError(f"frame unlike the estimator's training frames: "
+                                             f"{reason}")
+        return centre
+
+    def _check_size(self, image):
+        """The grey frame, after refusing another size than the training frames' (or, with
+        no training frames, than the geometry's calibrated camera)."""
+        guard = self._frame_guard()
+        grey = as_grey(image, colour_channels=(3,))
+        h, w = grey.shape
+        if guard is not None:
+            guard.check_size(w, h)
+        elif self.geometry is not None and self.geometry.camera is not None:
+            cam = self.geometry.camera
+            if (w, h) != (cam.width_px, cam.height_px):
+                from cflab.exceptions import FrameSizeError
+
+                raise FrameSizeError(f"frame is {w}x{h} px but the geometry's camera is "
+                                     f"{cam.width_px}x{cam.height_px} px")
+        return grey
 
     def predict(self, data, *, n_jobs: int = 2) -> np.ndarray:
         """(n, 2) forces, N (NaN rows where the catheter is not found)."""
@@ -119,8 +197,20 @@ class ZooEstimator:
         return out
 
     def predict_one(self, image) -> np.ndarray:
-        """Force (fx_N, fy_N) of one frame, shape (2,) — the per-frame latency path."""
+        """Force (fx_N, fy_N) of one frame, shape (2,) — the per-frame latency path.
+
+        Raises
+        ------
+        FrameSizeError, CatheterNotFoundError, ImplausibleFeaturesError, OutOfDistributionError
+            The frame is refused (:meth:`check_frame`).
+        """
+        self._check_size(image)
         o = observe_frame(image)
+        if o["centre"] is None:
+            from cflab.exceptions import CatheterNotFoundError
+
+            raise CatheterNotFoundError("no catheter in the frame (centreline not found)")
+        self.check_frame(image, o["centre"])
         return self._predict_frames(Frames([o], image.shape[1::-1]))[0]
 
     @property
@@ -164,6 +254,29 @@ class ZooEstimator:
         pass
 
 
+#: Arc-length spacing of the centreline points the refusals profile, px.
+GUARD_SKIP_PX = 10
+
+
+def _guard_points(centre):
+    """A centreline resampled every GUARD_SKIP_PX px (as ``FeatureSettings(extractor=
+    "centreline")`` does)."""
+    from cflab.vision.features import _arc_length, _arc_resample
+
+    return _arc_resample(centre, max(2, int(round(_arc_length(centre) / GUARD_SKIP_PX)) + 1))
+
+
+def _guard_vectors(centres, n_points):
+    """(FeatureSettings, (n, d) vectors) of centrelines resampled every GUARD_SKIP_PX px."""
+    from cflab.vision.features import FeatureSettings
+
+    pts = [_guard_points(c) for c in centres]
+    n = n_points or max(len(p) for p in pts)
+    st = FeatureSettings(extractor="centreline", skip_px=GUARD_SKIP_PX, n_points=n,
+                         fill="repeat")
+    return st, np.stack([points_to_vector(p, n, "repeat") for p in pts])
+
+
 def _jsonable(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
@@ -182,17 +295,34 @@ def _val_split(n: int, seed: int, frac: float = 0.2):
 
 # ---------------------------------------------------------------------------- thesis models
 class _ThesisFeatureEstimator(ZooEstimator):
-    """``ann`` and ``svr``: the thesis's Algorithm 1 features and its networks/SVRs, wrapped
-    as a :class:`cflab.models.estimator.ForceEstimator` (the same folder format inside)."""
+    """``ann`` and ``svr``: the thesis's networks/SVRs on point features, wrapped as a
+    :class:`cflab.models.estimator.ForceEstimator` (the same folder format inside, with its
+    refusals: frame size, implausible points, the training frames' envelope).
+
+    ``features``: ``"algorithm1"`` (the thesis's thresholded column search at the
+    configuration's skip) or ``"centreline"`` (the robust sub-pixel centreline resampled every
+    ``skip`` px of arc length: ``FeatureSettings(extractor="centreline")``). ``scale_targets``:
+    train on standardised forces (the network's last layer is rescaled afterwards, so the
+    saved network still outputs newtons). ``engine``: ``cflab.models.regressors`` engine.
+    """
 
     config_no = 0
     skip = 10
-    _param_defaults = {"seed": 0, "epochs": None}
+    _param_defaults = {"seed": 0, "epochs": None, "features": "algorithm1",
+                       "scale_targets": False, "engine": "keras"}
+
+    def _points(self, frames):
+        if self.params["features"] == "centreline":
+            from cflab.vision.features import _arc_length, _arc_resample
+
+            return [_arc_resample(c, max(2, int(round(_arc_length(c) / self.skip)) + 1))
+                    for c in frames.centre]
+        return frames.a1[self.skip]
 
     def _vectors(self, frames, n_points):
         from cflab.vision.features import points_to_vector
 
-        return np.stack([points_to_vector(p, n_points, "repeat") for p in frames.a1[self.skip]])
+        return np.stack([points_to_vector(p, n_points, "repeat") for p in self._points(frames)])
 
     def _fit(self, frames, y, val):
         from cflab.models.configs import get_config
@@ -201,8 +331,11 @@ class _ThesisFeatureEstimator(ZooEstimator):
         from cflab.models.training import train_config
         from cflab.models.workflow import feature_settings_for
 
+        if self.params["features"] not in ("algorithm1", "centreline"):
+            raise ValueError(f"{self.method}: features must be 'algorithm1' or 'centreline', got "
+                             f"{self.params['features']!r}")
         cfg = get_config(self.config_no)
-        n_points = max(len(p) for p in frames.a1[self.skip])
+        n_points = max(len(p) for p in self._points(frames))
         X = self._vectors(frames, n_points)
         if val is None or cfg.method == "SVR":
             tr, va = _val_split(len(y), self.params["seed"])
@@ -213,10 +346,17 @@ class _ThesisFeatureEstimator(ZooEstimator):
             Xv = self._vectors(val[0], n_points)
             Xall, yall = np.vstack([X, Xv]), np.vstack([y, val[1]])
             tr, va = np.arange(len(y)), np.arange(len(y), len(yall))
+        ym, ys = np.zeros(2), np.ones(2)
+        if self.params["scale_targets"] and cfg.method != "SVR":
+            ym, ys = yall[tr].mean(axis=0), yall[tr].std(axis=0)
+            ys[ys == 0] = 1.0
         split = Split(tr, va, va, int(self.params["seed"]))
-        trained = train_config(cfg, Xall, yall, split, epochs=self.params["epochs"],
-                               random_state=self.params["seed"])
-        settings = feature_settings_for(cfg, n_points=n_points)
+        trained = train_config(cfg, Xall, (yall - ym) / ys, split, epochs=self.params["epochs"],
+                               random_state=self.params["seed"], engine=self.params["engine"])
+        if self.params["scale_targets"] and cfg.method != "SVR":
+            _rescale_output(trained.pipeline.named_steps["model"], ym, ys)
+        extra = {"extractor": "centreline"} if self.params["features"] == "centreline" else {}
+        settings = feature_settings_for(cfg, n_points=n_points, **extra)
         # the training frames' profile, as cflab.models.workflow records it, so predict_one
         # refuses frames unlike these (and accepts what they showed, e.g. a shaft at a border)
         profile = TrainingFrames.from_features(X, settings, frames.image_size)
@@ -242,10 +382,31 @@ class _ThesisFeatureEstimator(ZooEstimator):
         self.estimator_ = ForceEstimator.load(path)
 
 
+def _rescale_output(model, mean, scale):
+    """Fold ``y = mean + scale · out`` into the last Dense layer of a fitted
+    :class:`~cflab.models.regressors.DenseForceRegressor` (its numpy net and its Keras model)."""
+    from cflab.models.numpy_net import NumpyNet
+
+    net = model.net_
+    w = [*net.weights[:-1], net.weights[-1] * scale[None, :]]
+    b = [*net.biases[:-1], net.biases[-1] * scale + mean]
+    model.net_ = NumpyNet(w, b, net.relu)
+    last = model.model_.layers[-1]
+    kw, kb = last.get_weights()
+    last.set_weights([(kw * scale[None, :]).astype(kw.dtype), (kb * scale + mean).astype(kb.dtype)])
+
+
 class AnnEstimator(_ThesisFeatureEstimator):
+    """The chapter-4 network (one hidden layer of 64, MSE, early stopping) on the sub-pixel
+    centreline resampled every 10 px, trained on standardised forces by the compiled epoch
+    loop. ``features="algorithm1", scale_targets=False, engine="keras"`` is the thesis's
+    estimator exactly as ``python -m cflab train`` builds it (a worse row: see notebook 09)."""
+
     method = "ann"
     config_no = 0
     skip = 10
+    _param_defaults = {**_ThesisFeatureEstimator._param_defaults, "features": "centreline",
+                       "scale_targets": True, "engine": "compiled"}
 
 
 class SvrEstimator(_ThesisFeatureEstimator):
@@ -686,6 +847,7 @@ class CnnEstimator(ZooEstimator):
     def predict_one(self, image):
         import cv2
 
+        self.check_frame(image)
         grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         h, w = grey.shape
         small = cv2.resize(grey, (w // DOWNSAMPLE, h // DOWNSAMPLE), interpolation=cv2.INTER_AREA)
