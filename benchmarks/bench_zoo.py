@@ -24,8 +24,14 @@ def run() -> list[Result]:
     out.append(measure("zoo: cold solve_rod (64 RK4 steps + force sensitivities)",
                        lambda: solve_rod(L, EI, next(it), stiffening_m=A), n=300, warmup=5,
                        remark="target <= 0.3 ms"))
-    out.append(measure("twin: cold cantilever_shape (same loads, for comparison)",
-                       lambda: cantilever_shape(L, EI, forces[1], 65, stiffening_m=A), n=30))
+    twin = measure("twin: cold cantilever_shape (same loads, for comparison)",
+                   lambda: cantilever_shape(L, EI, forces[1], 65, stiffening_m=A), n=30,
+                   remark="the issue measured 1.8 ms on an idle machine: the run's load factor")
+    out.append(twin)
+
+    def ratio(r):  # side by side with the twin's solve, so a loaded machine can be read off
+        r.remark += f"; {r.median_s / twin.median_s:.2f}x the twin's cold solve in this run"
+        return r
     inv = InverseElastica(L, EI, A, 1.165e-3)
     shapes = []
     for f in forces[:20]:
@@ -35,8 +41,9 @@ def run() -> list[Result]:
                        c[-1] + 1.165e-3 * t / np.hypot(*t)))
     inv.fit(*shapes[0])
     k = iter(shapes * 1000)
-    out.append(measure("zoo: one elastica estimate, inverse fit (cold, ~78 points)",
-                       lambda: inv.fit(*next(k)), n=200, warmup=5, remark="target <= 2 ms"))
+    out.append(ratio(measure("zoo: one elastica estimate, inverse fit (cold, ~78 points)",
+                             lambda: inv.fit(*next(k)), n=200, warmup=5,
+                             remark="target <= 2 ms")))
 
     # image -> force for every method, on small twin fits (latency only)
     import shutil
@@ -63,9 +70,10 @@ def run() -> list[Result]:
             est = make_estimator(m, geometry=ds.path, **kw)
             est.fit(fr.subset(np.arange(50)), ds.forces_N[:50])
             est.predict_one(img)
-            out.append(measure(f"zoo: {m} image -> force (predict_one)",
-                               lambda e=est: e.predict_one(img), n=30, warmup=2,
-                               remark="target <= 10 ms" if m == "cnn" else "target <= 2 ms"))
+            out.append(ratio(measure(f"zoo: {m} image -> force (predict_one)",
+                                     lambda e=est: e.predict_one(img), n=100, warmup=3,
+                                     remark="target <= 10 ms" if m == "cnn"
+                                     else "target <= 2 ms")))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return out

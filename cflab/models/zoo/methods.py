@@ -577,10 +577,15 @@ class ElasticaEstimator(ZooEstimator):
     """Inverse elastica (:mod:`cflab.models.zoo.physics`): zero training.
 
     ``fit`` with labelled frames refines the stiffness (a factor on EI) and the clamp pose
-    (offset dx, dy and angle in the plane) by least squares of the shape residuals of the
-    elastica under the labelled forces (at most ``refine_frames`` frames); with none it only
-    records the geometry. Parameters: ``sigma_px`` (point noise, px), ``use_contact`` (the
-    friction-cone prior when the geometry names a contact face), ``refine``.
+    (offset dx, dy and angle in the plane) on at most ``refine_frames`` of them, by robust
+    least squares of the *force* errors of the inverse fits (the estimates against the labels);
+    the refinement is kept only if it lowers their mean absolute error. (It used to fit the
+    shape residuals of the elastica under the labelled forces instead: that pose absorbed a
+    sub-pixel bias of the observed tip, and since the axial force is read mostly from the tip's
+    position along the shaft it made the forces worse — 43 vs 28 mN mean MAE on the
+    other-software folder at 100 labels.) With no labels it only records the geometry.
+    Parameters: ``sigma_px`` (point noise, px), ``use_contact`` (the friction-cone prior when
+    the geometry names a contact face), ``refine``.
     """
 
     method = "elastica"
@@ -709,10 +714,16 @@ class ElasticaResidualEstimator(ZooEstimator):
                        "alphas": [1e-3, 1e-2, 1e-1, 1.0], "gammas": [0.02, 0.05, 0.1, 0.3]}
 
     def _physics(self):
-        est = ElasticaEstimator(self.geometry, sigma_px=self.params["sigma_px"],
-                                use_contact=self.params["use_contact"], seed=self.params["seed"])
+        """The physics part (kept between calls: its solver holds the table of starts)."""
+        est = self.__dict__.get("_phys")
+        if est is None:
+            est = ElasticaEstimator(self.geometry, sigma_px=self.params["sigma_px"],
+                                    use_contact=self.params["use_contact"],
+                                    seed=self.params["seed"])
+            self._phys = est
+        est.geometry = self.geometry
         est.ei_factor_ = getattr(self, "ei_factor_", 1.0)
-        est.pose_ = getattr(self, "pose_", np.zeros(3))
+        est.pose_ = np.asarray(getattr(self, "pose_", np.zeros(3)), float)
         return est
 
     def _inputs(self, frames, phys):
