@@ -205,7 +205,7 @@ class ZooEstimator:
             The frame is refused (:meth:`check_frame`).
         """
         self._check_size(image)
-        o = observe_frame(image)
+        o = observe_frame(image, ("centre",))
         if o["centre"] is None:
             from cflab.exceptions import CatheterNotFoundError
 

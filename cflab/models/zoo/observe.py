@@ -28,25 +28,30 @@ DOWNSAMPLE = 4
 A1_SKIPS = (10, 5)
 
 
-def observe_frame(image) -> dict:
-    """All per-frame observations of one frame (None where the catheter is not found)."""
+def observe_frame(image, parts=("centre", "a1", "small")) -> dict:
+    """All per-frame observations of one frame (None where the catheter is not found);
+    ``parts`` limits them to what a method needs (its per-frame latency path)."""
     from cflab.vision.algorithm1 import algorithm1_points_fast
     from cflab.vision.centreline import centreline_points
 
     grey = as_grey(image, colour_channels=(3,))
     h, w = grey.shape
-    out = {"small": cv2.resize(grey, (w // DOWNSAMPLE, h // DOWNSAMPLE),
-                               interpolation=cv2.INTER_AREA)}
-    try:
-        out["centre"], dbg = centreline_points(grey, debug=True)
-        out["width"] = float(np.median(dbg["widths_px"]))
-    except CatheterNotFoundError:
-        out["centre"], out["width"] = None, float("nan")
-    for skip in A1_SKIPS:
+    out = {}
+    if "small" in parts:
+        out["small"] = cv2.resize(grey, (w // DOWNSAMPLE, h // DOWNSAMPLE),
+                                  interpolation=cv2.INTER_AREA)
+    if "centre" in parts:
         try:
-            out[f"a1_{skip}"] = algorithm1_points_fast(grey, skip, 100)
+            out["centre"], dbg = centreline_points(grey, debug=True)
+            out["width"] = float(np.median(dbg["widths_px"]))
         except CatheterNotFoundError:
-            out[f"a1_{skip}"] = None
+            out["centre"], out["width"] = None, float("nan")
+    if "a1" in parts:
+        for skip in A1_SKIPS:
+            try:
+                out[f"a1_{skip}"] = algorithm1_points_fast(grey, skip, 100)
+            except CatheterNotFoundError:
+                out[f"a1_{skip}"] = None
     return out
 
 
@@ -72,10 +77,11 @@ class Frames:
     """
 
     def __init__(self, obs: list[dict], image_size):
-        self.centre = [o["centre"] for o in obs]
+        self.centre = [o.get("centre") for o in obs]
         self.width_px = np.array([o.get("width", np.nan) for o in obs], dtype=float)
-        self.a1 = {s: [o[f"a1_{s}"] for o in obs] for s in A1_SKIPS}
-        self.small = np.stack([o["small"] for o in obs]) if obs else np.zeros((0, 1, 1), np.uint8)
+        self.a1 = {s: [o.get(f"a1_{s}") for o in obs] for s in A1_SKIPS}
+        self.small = (np.stack([o.get("small", np.zeros((1, 1), np.uint8)) for o in obs]) if obs
+                      else np.zeros((0, 1, 1), np.uint8))
         self.image_size = tuple(image_size)
 
     def __len__(self) -> int:
