@@ -33,7 +33,7 @@ from cflab.models.zoo import Frames, load_geometry, make_estimator
 from cflab.models.zoo.observe import A1_SKIPS
 
 __all__ = ["METHOD_ORDER", "LEARNING_SIZES", "TRANSFER_CONDITIONS", "zoo_split", "load_frames",
-           "zoo_table", "learning_curves", "transfer", "QUOTED"]
+           "zoo_table", "learning_curves", "table_fits", "transfer", "QUOTED"]
 
 log = logging.getLogger(__name__)
 
@@ -171,6 +171,13 @@ def zoo_table(ds, frames, *, methods=METHOD_ORDER, seed=0, quick=False, n_latenc
     return pd.DataFrame(rows), ests, preds
 
 
+def table_fits(table, estimators, seed=0) -> dict:
+    """:func:`zoo_table`'s estimators keyed as :func:`learning_curves` ``fitted`` (same split,
+    same model seed, the table's n_train)."""
+    return {(r.method, int(r.n_train), int(seed), int(seed)): estimators[r.method]
+            for r in table.itertuples() if r.method in estimators}
+
+
 def _curve_job(method, n_train, seed, frames, y, yt, geometry, split_seed, quick):
     import os
 
@@ -186,19 +193,31 @@ def _curve_job(method, n_train, seed, frames, y, yt, geometry, split_seed, quick
 
 
 def learning_curves(ds, frames, *, methods=METHOD_ORDER, sizes=LEARNING_SIZES, seeds=(0,),
-                    split_seed=0, n_jobs=2, quick=False, geometry=None):
-    """Test MAE vs n_train per method (and seed) through joblib (both cores by default)."""
+                    split_seed=0, n_jobs=2, quick=False, geometry=None, fitted=None):
+    """Test MAE vs n_train per method (and seed) through joblib (both cores by default).
+
+    ``fitted``: ``{(method, n_train, seed, split_seed): estimator}`` already trained exactly as
+    a point of the sweep would be (e.g. :func:`zoo_table`'s, see :func:`table_fits`); those
+    points are scored, not trained again.
+    """
     import pandas as pd
     from joblib import Parallel, delayed
 
     geometry = geometry or load_geometry(ds.path)
-    n_tr = len(zoo_split(len(ds), split_seed)[0])
-    sizes = [s for s in sizes if s <= n_tr]
-    jobs = [(m, s, sd) for m in methods for s in sizes for sd in seeds]
+    order, _, test = zoo_split(len(ds), split_seed)
+    sizes = [s for s in sizes if s <= len(order)]
+    fitted = fitted or {}
+    jobs = [(m, s, sd) for m in methods for s in sizes for sd in seeds
+            if (m, s, sd, split_seed) not in fitted]
     jobs.sort(key=lambda j: -(j[1] * (10 if j[0] in ("cnn", "ann") else 1)))  # heavy first
     res = Parallel(n_jobs=n_jobs)(
         delayed(_curve_job)(m, s, sd, frames, ds.forces_N, ds.true_forces_N, geometry,
                             split_seed, quick) for m, s, sd in jobs)
+    for (m, s, sd, sp), est in fitted.items():
+        if sp == split_seed and m in methods and s in sizes and sd in seeds:
+            met, mt, _ = _score(est, frames, test, ds.forces_N, ds.true_forces_N)
+            res.append({"method": m, "n_train": s, "seed": sd, "mae_N": met["mae_N"]["mean"],
+                        "mae_true_N": mt["mae_N"]["mean"] if mt else float("nan")})
     df = pd.DataFrame([r for r in res if r is not None])
     return df.sort_values(["method", "n_train", "seed"]).reset_index(drop=True)
 
