@@ -167,3 +167,13 @@ def test_compiled_profile_kernel_follows_the_array_rule():
     np.testing.assert_array_equal(ok, ok_ref)
     np.testing.assert_allclose(lo[ok], lo_ref[ok], atol=1e-4)
     np.testing.assert_allclose(hi[ok], hi_ref[ok], atol=1e-4)
+
+
+def test_return_width_is_the_debug_widths_median(twin):
+    from cflab.vision.centreline import centreline_points as cp
+
+    img = twin.render(np.random.default_rng(1))
+    pts, w = cp(img, return_width=True)
+    pts_d, dbg = cp(img, debug=True)
+    np.testing.assert_array_equal(pts, pts_d)
+    assert w == float(np.median(dbg["widths_px"])) and 5 < w < 20

@@ -301,7 +301,8 @@ def _edges(v: np.ndarray, s: np.ndarray, centre_half: int, outer: int, contrast:
 def centreline_points(image: np.ndarray, *, step_px: float = 3.0, contrast: float = 0.6,
                       background_px: int = 31, profile_half_px: float = 12.0,
                       min_width_px: float = 4.0, max_width_px: float = 20.0,
-                      refine_iterations: int = 2, debug: bool = False):
+                      refine_iterations: int = 2, debug: bool = False,
+                      return_width: bool = False):
     """Sub-pixel centreline of the catheter (sheath and shaft), base (left border) to tip.
 
     Parameters
@@ -325,6 +326,9 @@ def centreline_points(image: np.ndarray, *, step_px: float = 3.0, contrast: floa
         Normal-profile refinements (≥ 1).
     debug : bool
         Also return a :class:`CentrelineDebug` of intermediate results.
+    return_width : bool
+        Also return the median shaft width across the normal profiles, px (without the
+        debug images: the cheap way to the shaft's apparent diameter).
 
     Returns
     -------
@@ -433,6 +437,8 @@ def centreline_points(image: np.ndarray, *, step_px: float = 3.0, contrast: floa
         s_tip = 0.0
     tip = pts[-1] + s_tip * t_end
     out = np.vstack([pts, tip[None, :]])
+    if return_width and not debug:
+        return out, float(np.median(widths))
     if debug:
         comp_full = np.where(fill[1:-1, 1:-1] == lab, 255, 0).astype(np.uint8)
         return out, CentrelineDebug(mask=comp_full, background=bg, coarse_px=coarse,

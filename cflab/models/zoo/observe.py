@@ -42,8 +42,7 @@ def observe_frame(image, parts=("centre", "a1", "small")) -> dict:
                                   interpolation=cv2.INTER_AREA)
     if "centre" in parts:
         try:
-            out["centre"], dbg = centreline_points(grey, debug=True)
-            out["width"] = float(np.median(dbg["widths_px"]))
+            out["centre"], out["width"] = centreline_points(grey, return_width=True)
         except CatheterNotFoundError:
             out["centre"], out["width"] = None, float("nan")
     if "a1" in parts:
