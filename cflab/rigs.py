@@ -37,7 +37,9 @@ def open_rig(config: RigConfig | str | Path | None = None, *, backend: str | Non
     Rig
         The twin, or the bench (:func:`cflab.hardware.bench.open_bench_rig`: camera, sensor,
         stage, wall clock, motor, heartbeat, servos ``{"roll", "knob"}``; with
-        ``daq.driver = "virtual"`` the DAQ stand-in of the virtual bench).
+        ``daq.driver = "virtual"`` the DAQ stand-in of the virtual bench — sampling the live
+        twin of a :class:`~cflab.hardware.emulators.live_twin.LiveTwinBench` of this process
+        when its emulated UNO is the rig file's serial port).
 
     Raises
     ------
@@ -82,9 +84,15 @@ def open_rig(config: RigConfig | str | Path | None = None, *, backend: str | Non
             config = dataclasses.replace(config, backend="hardware")
         factory = None
         if config.hardware is not None and config.hardware.daq.driver == "virtual":
-            from cflab.hardware.emulators.virtual_bench import virtual_nidaqmx_factory
+            from cflab.hardware.emulators.live_twin import live_bench_for_port
 
-            factory = virtual_nidaqmx_factory(config, seed)
+            live = live_bench_for_port(config.hardware.serial.port)
+            if live is not None:  # the live-twin bench: the DAQ samples its twin's wrench
+                factory = live.nidaqmx_factory(seed)
+            else:
+                from cflab.hardware.emulators.virtual_bench import virtual_nidaqmx_factory
+
+                factory = virtual_nidaqmx_factory(config, seed)
         return open_bench_rig(config, base_dir=base_dir, nidaqmx_factory=factory)
     raise ValueError(f"backend must be 'twin' or 'hardware', got {backend!r}")
 

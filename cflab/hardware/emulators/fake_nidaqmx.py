@@ -195,6 +195,9 @@ class FakeTask:
         self._check_open()
         m = self._module
         n = 1 if number_of_samples_per_channel is None else int(number_of_samples_per_channel)
+        if m.fail_after_reads is not None and m.reads_total >= m.fail_after_reads:
+            m.fail_reads = max(m.fail_reads, 1)
+        m.reads_total += 1
         if m.fail_reads > 0 or (self.sample_mode == _CONSTANTS.AcquisitionType.FINITE
                                 and n > self.samps_per_chan) or m.timeout_reads:
             if m.fail_reads > 0:
@@ -240,6 +243,11 @@ class FakeNidaqmx:
         Make this many upcoming reads raise ``DaqReadError`` (timeout, code −200284).
     timeout_reads : bool
         Make every read time out.
+    fail_after_reads : int or None
+        Every read after this many (over all tasks) raises ``DaqReadError`` (a DAQ that stops
+        delivering samples mid-run).
+    reads_total : int
+        Reads attempted so far, over all tasks.
     """
 
     def __init__(self, volts_source: Callable[[int], np.ndarray] | None = None, *,
@@ -255,6 +263,8 @@ class FakeNidaqmx:
         self.tasks: list[FakeTask] = []
         self.fail_reads = 0
         self.timeout_reads = False
+        self.fail_after_reads: int | None = None
+        self.reads_total = 0
 
     def Task(self, new_task_name: str = "") -> FakeTask:  # noqa: N802 - the nidaqmx name
         if not self.runtime_installed:

@@ -124,6 +124,11 @@ class EmulatedBoard(PtyDevice):
         self._last_reply: bytes | None = None
         self._buf = bytearray()
         self._overflow = False
+        self._unplug = threading.Event()
+        self.unplugged = False
+        self._boot_until = 0.0
+        self.resets = 0
+        self._pos_lost_steps = 0  # stage travel the position counter lost in resets
         self._thread = threading.Thread(target=self._run, name="EmulatedBoard", daemon=True)
         self._thread.start()
 
@@ -133,6 +138,48 @@ class EmulatedBoard(PtyDevice):
         """Stage position in micro-steps (intermediate during a move)."""
         with self._lock:
             return self._position(time.monotonic())
+
+    @property
+    def physical_position_steps(self) -> int:
+        """Where the stage really is, in micro-steps: :attr:`position_steps` plus the counts a
+        firmware reset lost (the counter restarts at 0, the stage does not move)."""
+        with self._lock:
+            return self._position(time.monotonic()) + self._pos_lost_steps
+
+    # ------------------------------------------------------------------ faults
+    def unplug(self) -> None:
+        """The USB cable is pulled: the host's port fails (both pty ends close); the firmware
+        keeps running on its own supply, so its watchdog stops a running motor."""
+        self._unplug.set()
+        deadline = time.monotonic() + 1.0
+        while not self.unplugged and self._thread.is_alive() and time.monotonic() < deadline:
+            time.sleep(0.005)
+
+    def reset(self, boot_s: float = 0.0) -> None:
+        """A firmware reset (brown-out, reset pin): outputs low at once (duty 0, heartbeat and
+        any move stopped), configuration and sequence cache back to power-on defaults, position
+        counter 0; bytes arriving in the first ``boot_s`` seconds (the bootloader's wait) are
+        lost."""
+        with self._lock:
+            now = time.monotonic()
+            self._pos_lost_steps += self._position(now)
+            self._pos, self._move, self._move_ident = 0, None, None
+            self._set_pwm(0)
+            if self.heartbeat is not None and self.heartbeat_on is not None:
+                self.heartbeat_on(0, 0)
+            self.heartbeat = None
+            self.limits_steps = (P.DEFAULT_MIN_STEPS, P.DEFAULT_MAX_STEPS)
+            self.step_rate_hz = P.DEFAULT_STEP_RATE_HZ
+            self.settle_ms = P.DEFAULT_SETTLE_MS
+            self.watchdog_ms = P.DEFAULT_WATCHDOG_MS
+            self.watchdog_tripped = False
+            self._last, self._last_reply = None, None
+            self._buf.clear()
+            self._overflow = False
+            self._last_valid = now
+            self._boot_until = now + float(boot_s)
+            self.resets += 1
+        log.info("emulated board: firmware reset (boot %.2f s)", boot_s)
 
     @property
     def moving(self) -> bool:
@@ -160,6 +207,20 @@ class EmulatedBoard(PtyDevice):
 
     def _run(self) -> None:
         while not self._stop.is_set():
+            if self._unplug.is_set() and not self.unplugged:
+                for fd in (self._master, self._slave):
+                    try:
+                        os.close(fd)
+                    except OSError:
+                        pass
+                self._master = self._slave = -1
+                self.unplugged = True
+                log.info("emulated board: unplugged (the firmware keeps running)")
+            if self.unplugged:  # no link: only the firmware's own timers run
+                time.sleep(0.002)
+                with self._lock:
+                    self._service(time.monotonic())
+                continue
             now = time.monotonic()
             with self._lock:
                 deadlines = [now + 0.05]
@@ -172,10 +233,13 @@ class EmulatedBoard(PtyDevice):
                 ready, _, _ = select.select([self._master], [], [], timeout)
                 data = os.read(self._master, 4096) if ready else b""
             except OSError:
+                if self._unplug.is_set():
+                    continue
                 return
             with self._lock:
-                for b in data:
-                    self._byte(b)
+                if time.monotonic() >= self._boot_until:
+                    for b in data:
+                        self._byte(b)
                 self._service(time.monotonic())
 
     def _service(self, now: float) -> None:

@@ -1,0 +1,618 @@
+"""The *live-twin bench*: one manipulator twin on the wall clock behind every emulated device.
+
+:class:`LiveTwinBench` starts two helper processes (so the physics and the rendering never hold
+the control loop's interpreter lock):
+
+* the **plant process** integrates a :class:`cflab.sim.manipulator.ManipulatorTwin` (insertion
+  motor, lead screw, heartbeat surface, rod and contact) on the wall clock and hosts the
+  emulated UNO (:class:`~cflab.hardware.emulators.uno.EmulatedBoard`) on a pty: the host's
+  ``PWM`` lines drive the twin's H-bridge (applied the twin's ``command_latency_s`` after the
+  board received them; the board's watchdog is the firmware's, the twin's own is off), ``HB``
+  starts its heartbeat surface, and the stage's micro-steps (intermediate positions during a
+  move included) shift the surface along the insertion axis. Each camera frame's state (solved at
+  its exposure time) goes to the camera process; the true force and the sensor wrench go to
+  shared memory (the DAQ stand-in samples it);
+* the **camera process** renders every frame with the twin's renderer and noise keying (the
+  same image the simulated twin would deliver), waits until the twin's camera latency
+  (``frame_latency_frames`` frame periods after exposure) has passed, and publishes it on an
+  MJPEG stream on 127.0.0.1 (:class:`~cflab.hardware.emulators.frame_server.FrameServer`),
+  which the bench's camera driver opens by URL through OpenCV like a network camera.
+
+The rig file it writes points the real drivers at these devices (``daq.driver = "virtual"``:
+:func:`cflab.open_rig` then gives the DAQ driver a :class:`FakeNidaqmx` whose gauge volts come
+from this twin's wrench through the ATI calibration, with bridge offsets, noise and 16-bit
+quantisation). Ground truth is read from the plant process for evaluation only
+(:meth:`LiveTwinBench.evaluation_rig`), never through a driver.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import pickle
+import secrets
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from multiprocessing.connection import Client, Listener
+from pathlib import Path
+
+import numpy as np
+
+from cflab.config import (
+    CameraDeviceConfig,
+    DaqConfig,
+    HardwareConfig,
+    RigConfig,
+    SerialPortConfig,
+    ServosConfig,
+    StageConfig,
+    save_config,
+)
+from cflab.config.control_twins import ManipulatorConfig
+from cflab.devices import DeviceError, Rig
+from cflab.devices.ftsensor import synthetic_mini40_calibration
+from cflab.hardware.ati import write_ati_calibration
+
+__all__ = ["LiveTwinBench", "live_bench_for_port"]
+
+log = logging.getLogger(__name__)
+
+#: Live benches of this process by serial port (so ``open_rig(rig_file)`` finds the DAQ's twin).
+_LIVE: dict[str, "LiveTwinBench"] = {}
+
+# shared-memory layout (doubles)
+_T, _FX, _FY, _F, _INS, _DUTY, _W0 = 0, 1, 2, 3, 4, 5, 6  # wrench: 6 values from _W0
+_N_SHARED = 12
+
+_AUTHKEY = [b""]  # the helper processes' connection key (set in each process)
+
+_SENSOR_ROT = np.diag([-1.0, -1.0, 1.0])  # as cflab.sim.twin: sensor axes vs bending plane
+
+
+class _Shared:
+    """A few doubles in shared memory with a sequence counter (one writer, torn reads retried)."""
+
+    def __init__(self, name: str | None = None) -> None:
+        from multiprocessing import shared_memory
+
+        size = 8 * (_N_SHARED + 1)
+        self.shm = (shared_memory.SharedMemory(create=True, size=size) if name is None
+                    else shared_memory.SharedMemory(name=name))
+        self.name = self.shm.name
+        if name is not None:  # attached: the creating process owns (and unlinks) the segment
+            from multiprocessing import resource_tracker
+
+            resource_tracker.unregister(self.shm._name, "shared_memory")
+        self.a = np.ndarray((_N_SHARED + 1,), dtype=np.float64, buffer=self.shm.buf)
+        if name is None:
+            self.a[:] = 0.0
+
+    def write(self, values: np.ndarray) -> None:
+        self.a[0] += 1.0  # odd: being written
+        self.a[1:] = values
+        self.a[0] += 1.0
+
+    def read(self) -> np.ndarray:
+        while True:
+            s0 = self.a[0]
+            v = self.a[1:].copy()
+            if s0 == self.a[0] and int(s0) % 2 == 0:
+                return v
+
+    def close(self, unlink: bool = False) -> None:
+        del self.a
+        self.shm.close()
+        if unlink:
+            self.shm.unlink()
+
+
+def live_bench_for_port(port: str) -> "LiveTwinBench | None":
+    """The live bench of this process whose emulated UNO is on ``port`` (``None``: none)."""
+    return _LIVE.get(str(port))
+
+
+# ============================================================================ plant process
+def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_config: RigConfig,
+                seed: int, stage_step_m: float, hb_step_m: float, firmware: str) -> None:
+    """Entry of the plant process (see the module notes)."""
+    from cflab.hardware.emulators.uno import EmulatedBoard
+    from cflab.sim.manipulator import ManipulatorTwin, TwinHeartbeat
+
+    class _Twin(ManipulatorTwin):
+        stage_offset_m = 0.0
+
+        def _surface_at(self, t_s: float) -> float:
+            return super()._surface_at(t_s) + self.stage_offset_m
+
+    cfg = dataclasses.replace(manip, render=False, watchdog_s=100.0)  # the board's watchdog rules
+    tw = _Twin(cfg, rig_config, seed)
+    hb = TwinHeartbeat(tw)
+    lock = threading.Lock()
+    t_start = time.perf_counter()
+    applied: list[tuple[float, int]] = []  # (perf time the H-bridge applies it, duty)
+    stop = threading.Event()
+
+    def on_pwm(duty: int) -> None:
+        with lock:
+            t_now = time.perf_counter() - t_start
+            t_apply = max(t_now, tw.t_s) + cfg.command_latency_s
+            tw._pending.append((t_apply, int(duty)))
+            applied.append((t_start + t_apply, int(duty)))
+
+    def heartbeat_on(amp_steps: int, rate_mHz: int) -> None:
+        with lock:
+            if amp_steps and rate_mHz:
+                hb.start(amp_steps * hb_step_m, rate_mHz / 1000.0)
+            else:
+                hb.stop()
+
+    if firmware != "python":
+        raise ValueError(f"firmware must be 'python', got {firmware!r}")
+    board = EmulatedBoard(on_pwm=on_pwm, heartbeat_on=heartbeat_on)
+    frames_out = Client(frames_address, authkey=_AUTHKEY[0])
+    sent_k = [-1]
+
+    def physics() -> None:
+        while not stop.is_set():
+            time.sleep(0.002)
+            stage_m = board.physical_position_steps * stage_step_m
+            with lock:
+                tw.stage_offset_m = stage_m
+                dt = time.perf_counter() - t_start - tw.t_s
+                if dt > 0:
+                    tw.advance(dt)
+                f = tw.force_N
+                shared_vals = [t_start + tw.t_s, f[0], f[1], float(np.hypot(*f)), tw.insertion_m,
+                               float(tw.duty)]
+                newest = tw._frames[-1]
+            k, t_exp, centreline, face_point, force = newest
+            tip = np.asarray(centreline[-1], float)
+            f_on_sensor = np.array([-force[0], -force[1], 0.0])
+            r = np.array([*(tip - face_point), 0.0])
+            wrench = np.concatenate([_SENSOR_ROT @ f_on_sensor,
+                                     _SENSOR_ROT @ np.cross(r, f_on_sensor)])
+            shared.write(np.array([*shared_vals, *wrench]))
+            if k > sent_k[0]:
+                sent_k[0] = k
+                try:
+                    frames_out.send((int(k), t_start + t_exp, np.asarray(centreline),
+                                     np.asarray(face_point), np.asarray(force)))
+                except (OSError, EOFError, BrokenPipeError):
+                    return
+
+    shared = _Shared(shared)
+    th = threading.Thread(target=physics, name="live twin physics", daemon=True)
+    th.start()
+    cmd.send(("ready", board.port))
+    try:
+        while True:
+            try:
+                msg = cmd.recv()
+            except EOFError:
+                break
+            what, args = msg[0], msg[1:]
+            if what == "close":
+                break
+            if what == "truth":
+                since = float(args[0])
+                with lock:
+                    t = np.asarray(tw.truth_t_s) + t_start
+                    f = np.asarray(tw.truth_force_N).reshape(-1, 2)
+                sel = t >= since
+                cmd.send((t[sel], f[sel]))
+            elif what == "applied":
+                since = float(args[0])
+                with lock:
+                    out = [a for a in applied if a[0] >= since]
+                cmd.send(out)
+            elif what == "unplug":
+                board.unplug()
+                cmd.send(True)
+            elif what == "reset":
+                board.reset(float(args[0]))
+                cmd.send(True)
+            elif what == "board":
+                cmd.send({"pwm": board.pwm, "watchdog_tripped": board.watchdog_tripped,
+                          "resets": board.resets, "unplugged": board.unplugged,
+                          "position_steps": board.position_steps})
+            else:
+                cmd.send(ValueError(f"unknown command {what!r}"))
+    finally:
+        stop.set()
+        th.join(timeout=2.0)
+        board.close()
+        shared.close()
+
+
+# ============================================================================ camera process
+def _camera_main(cmd, manip: ManipulatorConfig, rig_config: RigConfig, seed: int,
+                 jpeg_quality: int) -> None:
+    """Entry of the camera process: render each frame, hold it for the camera latency,
+    publish it on the MJPEG stream."""
+    from cflab.hardware.emulators.frame_server import FrameServer
+    from cflab.sim.manipulator import STREAM_CAMERA, ManipulatorTwin
+
+    # The renderer, its scene and its per-frame noise keying are the simulated twin's own.
+    tw = ManipulatorTwin(dataclasses.replace(manip, render=True), rig_config, seed)
+    latency_s = manip.frame_latency_frames / manip.camera_fps
+    server = FrameServer(fps=manip.camera_fps, jpeg_quality=jpeg_quality)
+    stalled = threading.Event()
+    stop = threading.Event()
+    log_rows: list[tuple[int, float, float]] = []  # (k, exposure, published), perf times
+
+    def pump() -> None:
+        while not stop.is_set():
+            try:
+                if not frames_in.poll(0.1):
+                    continue
+                frame = frames_in.recv()
+                while frames_in.poll():  # behind: keep only the newest state (latest frame)
+                    frame = frames_in.recv()
+            except (EOFError, OSError):
+                return
+            k, t_exp, centreline, face_point, force = frame
+            rng = np.random.default_rng([seed, STREAM_CAMERA, int(k)])
+            img = tw.renderer.render(centreline, face_point, tw.face.unit_normal, rng)
+            wait = t_exp + latency_s - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+            if stalled.is_set():
+                continue
+            server.publish(img)
+            log_rows.append((int(k), t_exp, time.perf_counter()))
+
+    listener = Listener(family="AF_UNIX", authkey=_AUTHKEY[0])
+    cmd.send(("listening", listener.address))
+    frames_in = listener.accept()
+    listener.close()
+    th = threading.Thread(target=pump, name="live twin camera", daemon=True)
+    th.start()
+    cmd.send(("ready", server.url))
+    try:
+        while True:
+            try:
+                msg = cmd.recv()
+            except EOFError:
+                break
+            what, args = msg[0], msg[1:]
+            if what == "close":
+                break
+            if what == "stall":
+                stalled.set()
+                cmd.send(True)
+            elif what == "resume":
+                stalled.clear()
+                cmd.send(True)
+            elif what == "published":
+                since = float(args[0])
+                cmd.send([r for r in list(log_rows) if r[2] >= since])
+            else:
+                cmd.send(ValueError(f"unknown command {what!r}"))
+    finally:
+        stop.set()
+        th.join(timeout=2.0)
+        server.close()
+
+
+# ============================================================================ the bench
+class LiveTwinBench:
+    """Emulated UNO, DAQ and camera on one live manipulator twin, plus a rig file for them.
+
+    Parameters
+    ----------
+    folder : path, optional
+        Where the rig file and the calibration file go (default: a new temporary folder).
+    seed : int
+        Seeds the twin's frames (as the simulated twin with the same seed).
+    manip_config : ManipulatorConfig, optional
+        The plant (default: the control chapter's defaults).
+    rig_config : RigConfig, optional
+        Catheter, camera and contact of the rig (default the twin's defaults).
+    stage : StageConfig, optional
+        The acquisition stage's geometry and speed (default: 4000 micro-steps/s, 10 ms settle).
+    servos : bool
+        Start the emulated Dynamixel bus (IDs 1 and 2) in this process.
+    jpeg_quality : int
+        JPEG quality of the camera stream.
+    firmware : {"python"}
+        The board emulation.
+
+    Attributes
+    ----------
+    rig_file : Path
+        ``live_bench.toml``: give it to ``open_rig(..., backend="hardware")``.
+    config : RigConfig
+    port : str
+        The emulated UNO's pty.
+    camera_url : str
+    """
+
+    def __init__(self, folder: str | Path | None = None, *, seed: int = 0,
+                 manip_config: ManipulatorConfig | None = None,
+                 rig_config: RigConfig | None = None, stage: StageConfig | None = None,
+                 servos: bool = True, jpeg_quality: int = 95, firmware: str = "python",
+                 start_timeout_s: float = 60.0) -> None:
+        from cflab.hardware.emulators.dynamixel_bus import EmulatedDynamixel
+
+        self._tmp = None
+        if folder is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="cflab_livebench_")
+            folder = self._tmp.name
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.seed = int(seed)
+        self.manip_config = manip_config or ManipulatorConfig()
+        base = rig_config or RigConfig()
+        self.rig_config = dataclasses.replace(base, backend="twin", hardware=None)
+        stage = stage or StageConfig(step_rate_hz=4000.0, settle_s=0.01)
+        self.firmware = firmware
+        self._procs: list = []
+        self._conns: dict = {}
+        self._daq_modules: list = []
+        self.dynamixel = None
+        self._shared = _Shared()
+        self._listener = None
+        try:
+            hb_step_m = HardwareConfig(serial=SerialPortConfig(port="x"),
+                                       daq=DaqConfig(calibration_file="x")).heartbeat.step_m
+            _AUTHKEY[0] = _AUTHKEY[0] or secrets.token_bytes(16)
+            self._listener = Listener(family="AF_UNIX", authkey=_AUTHKEY[0])
+            self._lock = threading.Lock()
+            self._start("camera", (self.manip_config, self.rig_config, self.seed, jpeg_quality),
+                        start_timeout_s)
+            frames_address = self._wait_ready("camera", start_timeout_s, "listening")
+            self._start("plant", (frames_address, self._shared.name, self.manip_config,
+                                  self.rig_config, self.seed, stage.step_m, hb_step_m, firmware),
+                        start_timeout_s)
+            self._lock = threading.Lock()
+            self.port = self._wait_ready("plant", start_timeout_s)
+            self.camera_url = self._wait_ready("camera", start_timeout_s)
+            if servos:
+                self.dynamixel = EmulatedDynamixel(ids=(1, 2))
+            cal = synthetic_mini40_calibration()
+            cal = type(cal)(cal.matrix, serial="FT-VIRTUAL")
+            write_ati_calibration(self.folder / "FT-VIRTUAL.cal", cal, basic_dz=5.0)
+            hw = HardwareConfig(
+                serial=SerialPortConfig(port=self.port, connect_timeout_s=5.0),
+                daq=DaqConfig(calibration_file="FT-VIRTUAL.cal", driver="virtual",
+                              samples_per_read=10, rate_hz=1000.0),
+                camera=CameraDeviceConfig(path=self.camera_url, open_timeout_s=1.0),
+                servos=ServosConfig(port=self.dynamixel.port) if servos else None)
+            self.config = dataclasses.replace(base, backend="hardware", stage=stage, hardware=hw)
+            self.rig_file = save_config(self.config, self.folder / "live_bench.toml")
+        except BaseException:
+            self.close()
+            raise
+        _LIVE[self.port] = self
+        log.info("live-twin bench in %s: board %s, camera %s", self.folder, self.port,
+                 self.camera_url)
+
+    # ------------------------------------------------------------------ plumbing
+    def _start(self, role: str, args: tuple, timeout_s: float) -> None:
+        """Start a helper process (``python -m`` this module: no ``__main__`` re-import)."""
+        env = dict(os.environ)
+        env["CFLAB_LIVE_TWIN_KEY"] = _AUTHKEY[0].hex()
+        env["PYTHONPATH"] = os.pathsep.join(p for p in [str(Path(__file__).resolve().parents[3]),
+                                                         env.get("PYTHONPATH", "")] if p)
+        proc = subprocess.Popen([sys.executable, "-m", "cflab.hardware.emulators.live_twin", role,
+                                 self._listener.address], env=env, stdin=subprocess.DEVNULL)
+        self._procs.append(proc)
+        # Listener.accept has no timeout: bound it on the listening socket (CPython's attribute)
+        self._listener._listener._socket.settimeout(timeout_s)
+        try:
+            conn = self._listener.accept()
+        except OSError as exc:
+            raise DeviceError(f"live-twin bench: the {role} process did not connect within "
+                              f"{timeout_s:g} s ({exc})") from None
+        conn.send_bytes(pickle.dumps(args))
+        self._conns[role] = conn
+
+    def _recv(self, which: str, timeout_s: float):
+        conn = self._conns[which]
+        if not conn.poll(timeout_s):
+            raise DeviceError(f"live-twin bench: the {which} process did not answer within "
+                              f"{timeout_s:g} s")
+        return conn.recv()
+
+    def _wait_ready(self, which: str, timeout_s: float, expect: str = "ready") -> str:
+        tag, value = self._recv(which, timeout_s)
+        if tag != expect:
+            raise DeviceError(f"live-twin bench: the {which} process failed: {value}")
+        return value
+
+    def _ask(self, which: str, *msg, timeout_s: float = 10.0):
+        with self._lock:
+            conn = self._conns[which]
+            conn.send(msg)
+            if not conn.poll(timeout_s):
+                raise DeviceError(f"live-twin bench: no answer from the {which} process to "
+                                  f"{msg[0]!r}")
+            out = conn.recv()
+        if isinstance(out, Exception):
+            raise out
+        return out
+
+    # ------------------------------------------------------------------ devices
+    def wrench(self) -> np.ndarray:
+        """True wrench on the force sensor now (N, N·m, sensor axes): the DAQ stand-in's source."""
+        return self._shared.read()[_W0:_W0 + 6]
+
+    def nidaqmx_factory(self, seed: int = 0, noise_V: float | None = None):
+        """The ``nidaqmx_factory`` of :func:`cflab.hardware.bench.open_bench_rig`: a
+        :class:`FakeNidaqmx` sampling this twin's wrench (noise from the rig's sensor
+        configuration)."""
+        from cflab.hardware.emulators.fake_nidaqmx import FakeNidaqmx, twin_backed_volts
+
+        noise = self.config.sensor.gauge_noise_V if noise_V is None else noise_V
+
+        def factory(stage, calibration):
+            module = FakeNidaqmx(twin_backed_volts(self.wrench, calibration, seed=seed,
+                                                   noise_V=noise), realtime=True)
+            self._daq_modules.append(module)
+            return module
+
+        return factory
+
+    @property
+    def daq(self):
+        """The DAQ stand-in of the last opened rig (fault injection: ``fail_reads``)."""
+        if not self._daq_modules:
+            raise DeviceError("live-twin bench: no rig opened yet")
+        return self._daq_modules[-1]
+
+    def open(self, seed: int = 0) -> Rig:
+        """Open the bench drivers on the stand-ins (what ``open_rig(self.rig_file,
+        backend="hardware", seed=seed)`` does)."""
+        from cflab.hardware.bench import open_bench_rig
+
+        return open_bench_rig(self.config, base_dir=self.folder,
+                              nidaqmx_factory=self.nidaqmx_factory(seed))
+
+    # ------------------------------------------------------------------ ground truth
+    def ground_truth(self) -> dict:
+        """True state now (evaluation only): ``t_perf_s`` (``time.perf_counter`` base),
+        ``fx_true_N``, ``fy_true_N``, ``f_true_N``, ``insertion_m``, ``duty``."""
+        v = self._shared.read()
+        return {"t_perf_s": v[_T], "fx_true_N": v[_FX], "fy_true_N": v[_FY], "f_true_N": v[_F],
+                "insertion_m": v[_INS], "duty": int(v[_DUTY])}
+
+    def truth_since(self, t_perf_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Frame times (perf-counter base) and true force (n, 2) of every frame since then."""
+        return self._ask("plant", "truth", t_perf_s)
+
+    def applied_since(self, t_perf_s: float) -> list[tuple[float, int]]:
+        """``(t_perf_s, duty)`` of every duty change the H-bridge applied since then."""
+        return self._ask("plant", "applied", t_perf_s)
+
+    def published_since(self, t_perf_s: float) -> list[tuple[int, float, float]]:
+        """``(frame index, exposure, published)`` (perf-counter base) of the camera's frames."""
+        return self._ask("camera", "published", t_perf_s)
+
+    def board_state(self) -> dict:
+        """The emulated UNO's duty, watchdog flag, reset count and link state."""
+        return self._ask("plant", "board")
+
+    def evaluation_rig(self, rig: Rig):
+        """``rig`` with this twin's ground truth attached, for the control loop's log only
+        (:class:`EvaluationRig`)."""
+        return EvaluationRig(rig, self)
+
+    # ------------------------------------------------------------------ faults
+    def unplug(self) -> None:
+        """Pull the UNO's USB cable (the host's port fails; the firmware keeps running)."""
+        self._ask("plant", "unplug")
+
+    def reset_firmware(self, boot_s: float = 1.0) -> None:
+        """Reset the UNO (outputs off; bytes lost for ``boot_s``, the bootloader's wait)."""
+        self._ask("plant", "reset", boot_s)
+
+    def stall_camera(self) -> None:
+        """The camera stops delivering frames (the stream stays open)."""
+        self._ask("camera", "stall")
+
+    def resume_camera(self) -> None:
+        self._ask("camera", "resume")
+
+    # ------------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        """Stop the helper processes and the emulators; remove a temporary folder."""
+        _LIVE.pop(getattr(self, "port", None), None)
+        for conn in self._conns.values():
+            try:
+                conn.send(("close",))
+            except (OSError, BrokenPipeError):
+                pass
+        for p in self._procs:
+            try:
+                p.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                p.terminate()
+                p.wait(timeout=2.0)
+        self._procs = []
+        self._conns = {}
+        if self._listener is not None:
+            self._listener.close()
+            self._listener = None
+        if getattr(self, "_shared", None) is not None:
+            self._shared.close(unlink=True)
+            self._shared = None
+        if self.dynamixel is not None:
+            self.dynamixel.close()
+            self.dynamixel = None
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+    def __enter__(self) -> "LiveTwinBench":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class _TruthView:
+    """What :func:`cflab.control.loop.run_loop` reads of a ``rig.twin``: the true |F| at every
+    camera frame since the view was made (times on the rig's clock) and the current truth."""
+
+    def __init__(self, bench: LiveTwinBench, clock) -> None:
+        self.bench = bench
+        self.offset_s = time.perf_counter() - clock.now_s()  # perf counter = rig clock + offset
+        self.t0_perf = time.perf_counter()
+        self._cache = None
+
+    def ground_truth(self) -> dict:
+        return self.bench.ground_truth()
+
+    def _fetch(self):
+        t, f = self.bench.truth_since(self.t0_perf)
+        self._cache = (np.asarray(t) - self.offset_s, np.hypot(*np.asarray(f).reshape(-1, 2).T))
+        return self._cache
+
+    @property
+    def truth_t_s(self) -> np.ndarray:
+        return self._fetch()[0]
+
+    def truth_magnitudes_N(self) -> np.ndarray:
+        return (self._cache or self._fetch())[1]
+
+
+class EvaluationRig:
+    """A bench rig seen by the evaluation: every device is the real driver's; ``ground_truth()``
+    and ``twin`` read the live twin (the loop logs them as ``f_true_N``, never uses them)."""
+
+    def __init__(self, rig: Rig, bench: LiveTwinBench) -> None:
+        self._rig = rig
+        self.bench = bench
+        self.twin = _TruthView(bench, rig.clock)
+
+    def ground_truth(self) -> dict:
+        return self.bench.ground_truth()
+
+    def __getattr__(self, name: str):
+        return getattr(self._rig, name)
+
+
+def _worker(role: str, address: str) -> None:
+    """A helper process: connect to the bench, receive the arguments, run the role."""
+    _AUTHKEY[0] = bytes.fromhex(os.environ.pop("CFLAB_LIVE_TWIN_KEY"))
+    # The physics (rod solves, ~10 ms a frame) and the board's serial thread share this
+    # interpreter: switch threads every 0.5 ms (default 5 ms) so a reply never waits a solve out.
+    sys.setswitchinterval(0.0005)
+    conn = Client(address, authkey=_AUTHKEY[0])
+    args = pickle.loads(conn.recv_bytes())
+    try:
+        (_plant_main if role == "plant" else _camera_main)(conn, *args)
+    except Exception as exc:  # noqa: BLE001 - reported to the bench, then re-raised
+        try:
+            conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+        except OSError:
+            pass
+        raise
+
+
+if __name__ == "__main__":
+    _worker(sys.argv[1], sys.argv[2])

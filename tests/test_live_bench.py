@@ -1,0 +1,180 @@
+"""The live-twin virtual bench: the real drivers (serial link, DAQ driver, OpenCV camera) against
+one manipulator twin integrated on the wall clock; faults through the real stack.
+
+Runs are short (quick references, 100 ms period) to keep the suite's time; the full chapter-4
+suite on the bench runs in ``make reproduce`` (notebook 06)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from cflab.control import PDConfig
+from cflab.control.loop import SafetyConfig
+from cflab.control.timing import TimedRig, timing_stats
+
+CEILING_N = SafetyConfig().ceiling_N
+PD100 = PDConfig(kp_pwm_per_N=1300.0, kd_pwm_s_per_N=35.0, period_s=0.1)
+
+
+@pytest.fixture(scope="module")
+def live():
+    from cflab.hardware.emulators.live_twin import LiveTwinBench
+
+    with LiveTwinBench(seed=0) as lb:
+        yield lb
+
+
+def test_drivers_drive_and_see_the_live_twin(live):
+    """PWM through the serial link moves the twin; the OpenCV camera's frames follow it; the
+    DAQ driver's tared reading follows the twin's wrench."""
+    from cflab.rigs import open_rig
+
+    with open_rig(live.rig_file, backend="hardware", seed=0) as rig:
+        assert rig.backend == "hardware" and rig.twin is None  # no ground truth via the rig
+        f0 = live.ground_truth()
+        frame0 = rig.camera.grab().astype(float)
+        rig.sensor.tare()
+        rig.motor.set_pwm(160)
+        t_end = time.perf_counter() + 3.0
+        while live.ground_truth()["f_true_N"] < 0.15 and time.perf_counter() < t_end:
+            rig.camera.grab()
+        rig.motor.stop()
+        time.sleep(0.3)
+        gt = live.ground_truth()
+        assert gt["insertion_m"] > f0["insertion_m"] + 1e-3
+        assert gt["f_true_N"] > 0.1
+        frame1 = rig.camera.grab().astype(float)
+        assert frame1.shape == (480, 640)
+        # the shaft bent: many pixels changed by far more than the sensor noise
+        assert np.mean(np.abs(frame1 - frame0) > 20) > 1e-3
+        r = rig.sensor.read()
+        # tared at zero force: the reading is the tip force (DAQ noise, 16-bit) within 0.03 N
+        assert abs(r.fx_N - gt["fx_true_N"]) < 0.03 and abs(r.fy_N - gt["fy_true_N"]) < 0.03
+        # retract to the start for the next test
+        rig.motor.set_pwm(-200)
+        time.sleep(1.0)
+        rig.motor.stop()
+
+
+def test_watchdog_of_the_emulated_firmware_stops_the_twin(live):
+    from cflab.rigs import open_rig
+
+    with open_rig(live.rig_file, backend="hardware", seed=0) as rig:
+        rig.motor.set_pwm(-60)
+        rig.link.stop_keepalive()  # a hung host
+        time.sleep(0.3 + 0.2)
+        st = live.board_state()
+        assert st["pwm"] == 0 and st["watchdog_tripped"]
+        assert live.ground_truth()["duty"] == 0
+
+
+def _fault_run(estimator, when_s: float, inject, experiment: str = "step"):
+    from cflab.experiments.bench_control import run_bench_run
+
+    def arm(lb, rig):
+        threading.Timer(when_s, inject, args=(lb,)).start()
+
+    return run_bench_run(estimator, experiment, PD100, quick=True, seed=0, twin=False,
+                         fault=arm, safety=SafetyConfig(ood_guard=False))
+
+
+def _after(res, t_s):
+    """True force logged at and after ``t_s`` (from the twin, every camera frame)."""
+    sel = res.truth_t_s >= t_s - 1e-9
+    return res.truth_f_N[sel]
+
+
+@pytest.mark.slow
+def test_fault_usb_unplugged_mid_run(estimator):
+    res = _fault_run(estimator, 1.5, lambda lb: lb.unplug())
+    assert res.stop_reason == "link_lost"
+    st = res.metrics["board_after"]
+    assert st["unplugged"] and st["pwm"] == 0 and st["watchdog_tripped"]
+    assert np.nanmax(res.truth_f_N) <= CEILING_N + 0.02
+
+
+@pytest.mark.slow
+def test_fault_camera_stall_mid_run(estimator):
+    res = _fault_run(estimator, 1.5, lambda lb: lb.stall_camera())
+    assert res.stop_reason == "camera_error"
+    assert res.metrics["board_after"]["pwm"] == 0
+    assert np.nanmax(res.truth_f_N) <= CEILING_N + 0.02
+    # the blind retraction took the catheter off the surface
+    assert _after(res, res.t_s[-1] - 0.05)[-1] < 0.02
+
+
+@pytest.mark.slow
+def test_fault_firmware_reset_mid_run(estimator):
+    res = _fault_run(estimator, 1.5, lambda lb: lb.reset_firmware(1.0))
+    assert res.metrics["board_after"]["resets"] == 1
+    assert res.stop_reason == "link_lost"
+    assert res.metrics["board_after"]["pwm"] == 0
+    assert np.nanmax(res.truth_f_N) <= CEILING_N + 0.02
+
+
+@pytest.mark.slow
+def test_fault_daq_read_error_during_acquisition(live, tmp_path):
+    """The force sensor is read by the acquisition (the control loop does not use it): a DAQ
+    read error stops it with the DAQ named, keeps every completed sample, leaves the motor off."""
+    from cflab.acquisition import AcquisitionPlan, acquire
+    from cflab.dataset import load_dataset
+    from cflab.devices import DeviceError
+    from cflab.rigs import open_rig
+
+    with open_rig(live.rig_file, backend="hardware", seed=0) as rig:
+        plan = AcquisitionPlan(n_samples=12, microsteps_per_sample=3, cycles=1)
+        # the DAQ stops delivering after the tare and 5 samples
+        live.daq.fail_after_reads = live.daq.reads_total + rig.sensor.config.tare_reads + 5
+        with pytest.raises(DeviceError, match="Dev1"):
+            acquire(rig, tmp_path / "ds", plan, seed=0)
+        assert live.board_state()["pwm"] == 0
+    ds = load_dataset(tmp_path / "ds")
+    assert 1 <= len(ds) < 12
+
+
+def test_timing_stats_on_a_short_bench_run(estimator):
+    """Period statistics come from the tick times and the acknowledged commands."""
+    from cflab.experiments.bench_control import run_bench_run
+
+    res = run_bench_run(estimator, "step", PD100, quick=True, seed=0, twin=False,
+                        safety=SafetyConfig(ood_guard=False))
+    m = res.metrics
+    for k in ("period_p50_error_s", "period_p99_error_s", "missed_deadlines",
+              "frame_age_p50_s", "actuation_latency_p50_s", "work_p99_s"):
+        assert k in m and m[k] == m[k], k
+    assert m["n_ticks_timed"] == res.controlled.sum()
+    # physics, not speed (speed is measured in the benchmark): no frame is used before the
+    # camera's one-frame latency has passed, no duty applied before the command latency
+    assert m["frame_age_p50_s"] >= 1 / 30 - 1e-3
+    assert m["actuation_latency_p50_s"] >= 0.005 - 1e-4
+    assert np.isfinite(res.f_true_N[res.controlled]).all()
+
+
+def test_timing_stats_counts_late_ticks():
+    """A synthetic log: tick 3 starts 0.25 s late (after its successor's slot)."""
+    from cflab.control.loop import ControlResult
+
+    t = np.arange(8) * 0.1
+    t[3] += 0.25
+    t[4:] += 0.0
+    res = ControlResult("x", t, t * 0, t * 0, t * 0, t * 0, {"pd": {"period_s": 0.1}}, 0)
+    st = timing_stats(res)
+    assert st["missed_deadlines"] == 1
+    assert st["period_max_error_s"] == pytest.approx(0.25)
+    assert st["period_p50_error_s"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_timed_rig_passes_through():
+    from cflab.config.control_twins import ManipulatorConfig
+    from cflab.rigs import open_manipulator_rig
+
+    with open_manipulator_rig(ManipulatorConfig(render=False), seed=0) as rig:
+        tr = TimedRig(rig)
+        tr.motor.set_pwm(50)
+        tr.camera.grab()
+        assert tr.commands[0][2] == 50 and len(tr.grabs) == 1
+        assert tr.twin is rig.twin
