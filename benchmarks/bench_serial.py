@@ -37,8 +37,13 @@ def run() -> list[Result]:
             link.close()
 
     try:
-        from tests.firmware.simboard import APT_LINE, SimBoard, build_firmware, missing_tools
-    except ImportError as exc:  # run from outside the repository root
+        from cflab.hardware.emulators.simavr_board import (
+            APT_LINE,
+            SimBoard,
+            build_firmware,
+            missing_tools,
+        )
+    except ImportError as exc:  # pragma: no cover - the module is part of cflab
         return results + [Result("serial PING round trip (simavr firmware)", float("nan"),
                                  float("nan"), 0, f"skipped: {exc}")]
     missing = missing_tools()

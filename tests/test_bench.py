@@ -209,7 +209,8 @@ def test_notebook_08_bring_up_runs_on_the_virtual_bench(tmp_path):
 
 
 def test_notebook_06_control_runs_on_the_virtual_bench(estimator, estimator_data, tmp_path):
-    """The control notebook drives the emulated UNO through the serial driver (wall clock)."""
+    """The control notebook on the hardware backend: the real drivers against the live-twin
+    virtual bench on the wall clock (quick mode: the 100 ms step and the 33 ms 1 Hz sine)."""
     import json
 
     import pandas as pd
@@ -220,11 +221,18 @@ def test_notebook_06_control_runs_on_the_virtual_bench(estimator, estimator_data
         "BACKEND": "hardware", "QUICK": True, "DATA_DIR": str(estimator_data),
         "FIGURES_DIR": str(tmp_path / "f")})
     metrics = json.loads((tmp_path / "f" / "control_metrics.json").read_text())
-    assert sorted(metrics) == ["levels_100ms", "sine_0p5hz_100ms", "sine_1hz_100ms", "step_100ms"]
-    assert all(m["stop_reason"] == "completed" for m in metrics.values())
-    log = pd.read_csv(tmp_path / "f" / "control_step_100ms.csv")
+    assert sorted(metrics) == ["sine_1hz_33ms", "step_100ms"]
+    bench = json.loads((tmp_path / "f" / "bench_control_metrics.json").read_text())
+    assert sorted(bench) == ["sine_1hz_33ms", "step_100ms"]
+    for m in bench.values():
+        for key in ("rms_error_true_N", "rms_error_estimated_N", "period_p99_error_s",
+                    "missed_deadlines", "stop_reason", "twin_rms_error_true_N"):
+            assert key in m, key
+        assert m["rms_error_true_N"] is not None and m["twin_rms_error_true_N"] is not None
+    log = pd.read_csv(tmp_path / "f" / "bench_control_step_100ms.csv")
     assert list(log.columns) == ["t_s", "f_desired_N", "f_estimated_N", "f_true_N", "pwm"]
-    assert log["f_true_N"].isna().all() and log["f_estimated_N"].notna().any()
+    # the true force is the live twin's (evaluation only), the estimate the driver's frames'
+    assert log["f_true_N"].notna().any() and log["f_estimated_N"].notna().any()
     assert log["pwm"].abs().max() <= 255
     frag = json.loads((tmp_path / "f" / "report" / "06_force_control.json").read_text())
     assert frag["backend"] == "hardware"

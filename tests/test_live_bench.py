@@ -17,7 +17,9 @@ from cflab.control.loop import SafetyConfig
 from cflab.control.timing import TimedRig, timing_stats
 
 CEILING_N = SafetyConfig().ceiling_N
-PD100 = PDConfig(kp_pwm_per_N=1300.0, kd_pwm_s_per_N=35.0, period_s=0.1)
+# Gentle gains: the fault tests need the loop holding its step when the fault hits, on a
+# loaded machine too (the wall clock adds whatever delays the machine adds).
+PD100 = PDConfig(kp_pwm_per_N=600.0, kd_pwm_s_per_N=10.0, period_s=0.1)
 
 
 @pytest.fixture(scope="module")

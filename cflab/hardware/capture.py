@@ -129,6 +129,7 @@ class OpenCVCamera:
         self._taken = 0
         self._error: str | None = None
         self._stop = threading.Event()
+        self._release_by_grabber = False
         self._thread = None
         if self.latest:
             self._thread = threading.Thread(target=self._grabber, name=f"grab {source}",
@@ -151,6 +152,14 @@ class OpenCVCamera:
         return self._size
 
     def _grabber(self) -> None:
+        try:
+            self._grab_frames()
+        finally:
+            with self._cond:
+                if self._release_by_grabber:  # close() gave up waiting: release it here
+                    self._cap.release()
+
+    def _grab_frames(self) -> None:
         fails = 0
         while not self._stop.is_set():
             ok, frame = self._cap.read()
@@ -210,6 +219,14 @@ class OpenCVCamera:
             self._cond.notify_all()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+            with self._cond:
+                if self._thread.is_alive():
+                    # still inside a blocking read (a stalled stream): releasing the capture
+                    # under it would crash the process; the thread releases it on its way out
+                    log.warning("%s: the grab thread is blocked in a read; it releases the "
+                                "device when the read returns", self.name)
+                    self._release_by_grabber = True
+                    return
         self._cap.release()
 
     def __enter__(self) -> "OpenCVCamera":

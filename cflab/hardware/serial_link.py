@@ -33,6 +33,7 @@ import logging
 import math
 import operator
 import random
+import termios
 import threading
 import time
 
@@ -329,7 +330,8 @@ class SerialLink:
                         cls = (DeviceTravelLimitError if rep.code == ErrorCode.LIMIT
                                else DeviceErrorCode)
                         raise cls(rep.code, seq, text)
-                except (serial.SerialException, OSError) as exc:
+                except (serial.SerialException, OSError, termios.error) as exc:
+                    # termios.error: tcdrain() in flush() on a vanished device (USB unplugged)
                     log.debug("%s: %s failed: %s", self.config.port, text, exc)
                     raise LinkLostError(f"{self.config.port}: {exc}") from exc
                 attempt += 1
@@ -444,6 +446,11 @@ class SerialLink:
                 self.ping(timeout_s=period_s)
             except DeviceError as exc:  # ping's command context has stopped the motor
                 log.warning("%s: keep-alive failed: %s", self.config.port, exc)
+                # A board that stopped answering may have reset meanwhile (outputs off, stage
+                # counter and configuration back to defaults): the host's picture of it is
+                # void, so no further command goes out until the link is opened again.
+                if not self._inconsistent:
+                    self._inconsistent = f"the keep-alive got no answer ({exc})"
                 return
 
 

@@ -57,7 +57,7 @@ from cflab.devices import DeviceError, Rig
 from cflab.devices.ftsensor import synthetic_mini40_calibration
 from cflab.hardware.ati import write_ati_calibration
 
-__all__ = ["LiveTwinBench", "live_bench_for_port"]
+__all__ = ["LiveTwinBench", "live_bench_for_port", "firmware_available"]
 
 log = logging.getLogger(__name__)
 
@@ -116,6 +116,74 @@ def live_bench_for_port(port: str) -> "LiveTwinBench | None":
 
 
 # ============================================================================ plant process
+def firmware_available() -> bool:
+    """Whether the compiled sketch can run in simavr here (the firmware tools are installed)."""
+    from cflab.hardware.emulators.simavr_board import missing_tools
+
+    return not missing_tools()
+
+
+class _SimavrFirmware:
+    """The compiled sketch in simavr as the plant's board: its pins drive the twin.
+
+    The bridge logs every change of the watched AVR registers; :meth:`service` reads the new
+    events and follows the motor's duty (D5/OC0B) and direction (D4, HIGH = insert), the stage's
+    STEP (D2) rising edges with DIR (D3), and the heartbeat stepper's STEP (D8) with DIR (D9).
+    """
+
+    def __init__(self, workdir: Path, on_pwm) -> None:
+        from cflab.hardware.emulators.simavr_board import SimBoard, build_firmware
+
+        build_dir = workdir / "firmware-build"
+        if build_dir.exists():
+            import shutil
+
+            shutil.rmtree(build_dir)
+        build_dir.mkdir(parents=True)
+        self.sim = SimBoard(build_firmware(build_dir), workdir, speed=1.0)
+        self.port = self.sim.port
+        self.on_pwm = on_pwm
+        self._regs: dict[str, int] = {}
+        self.pwm = 0
+        self.stage_steps = 0
+        self.hb_steps = 0
+        self.watchdog_tripped = False
+        self.resets = 0
+        self.unplugged = False
+
+    def _duty(self) -> int:
+        r = self._regs
+        mag = (r.get("OCR0B", 0) if r.get("TCCR0A", 0) & (1 << 5)
+               else (255 if r.get("PORTD", 0) & (1 << 5) else 0))
+        return mag if r.get("PORTD", 0) & (1 << 4) else -mag
+
+    def service(self) -> None:
+        n = self.sim.poll()
+        for e in self.sim.events[:n]:
+            if not isinstance(e.value, int):
+                continue
+            old = self._regs.get(e.name, 0)
+            self._regs[e.name] = e.value
+            if e.name == "PORTD" and (e.value & 4) and not (old & 4):
+                self.stage_steps += 1 if e.value & 8 else -1
+            if e.name == "PORTB" and (e.value & 1) and not (old & 1):
+                self.hb_steps += 1 if e.value & 2 else -1
+        del self.sim.events[:n]  # consumed: a long soak must not grow the event list
+        duty = self._duty()
+        if duty != self.pwm:
+            self.pwm = duty
+            self.on_pwm(duty)
+
+    @property
+    def position_steps(self) -> int:
+        return self.stage_steps
+
+    physical_position_steps = position_steps
+
+    def close(self) -> None:
+        self.sim.close()
+
+
 def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_config: RigConfig,
                 seed: int, stage_step_m: float, hb_step_m: float, firmware: str) -> None:
     """Entry of the plant process (see the module notes)."""
@@ -150,16 +218,26 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
             else:
                 hb.stop()
 
-    if firmware != "python":
-        raise ValueError(f"firmware must be 'python', got {firmware!r}")
-    board = EmulatedBoard(on_pwm=on_pwm, heartbeat_on=heartbeat_on)
+    if firmware == "python":
+        board = EmulatedBoard(on_pwm=on_pwm, heartbeat_on=heartbeat_on)
+        service = None
+    elif firmware == "simavr":
+        workdir = Path(tempfile.mkdtemp(prefix="cflab_livebench_fw_"))
+        board = _SimavrFirmware(workdir, on_pwm)
+        service = board.service
+    else:
+        raise ValueError(f"firmware must be 'python' or 'simavr', got {firmware!r}")
     frames_out = Client(frames_address, authkey=_AUTHKEY[0])
     sent_k = [-1]
 
     def physics() -> None:
         while not stop.is_set():
             time.sleep(0.002)
-            stage_m = board.physical_position_steps * stage_step_m
+            if service is not None:  # simavr: follow the firmware's pins
+                service()
+                stage_m = board.stage_steps * stage_step_m + board.hb_steps * hb_step_m
+            else:
+                stage_m = board.physical_position_steps * stage_step_m
             with lock:
                 tw.stage_offset_m = stage_m
                 dt = time.perf_counter() - t_start - tw.t_s
@@ -209,6 +287,8 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
                 with lock:
                     out = [a for a in applied if a[0] >= since]
                 cmd.send(out)
+            elif what in ("unplug", "reset") and service is not None:
+                cmd.send(ValueError(f"{what}: not available with the simavr firmware"))
             elif what == "unplug":
                 board.unplug()
                 cmd.send(True)
@@ -218,7 +298,7 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
             elif what == "board":
                 cmd.send({"pwm": board.pwm, "watchdog_tripped": board.watchdog_tripped,
                           "resets": board.resets, "unplugged": board.unplugged,
-                          "position_steps": board.position_steps})
+                          "position_steps": board.position_steps, "firmware": firmware})
             else:
                 cmd.send(ValueError(f"unknown command {what!r}"))
     finally:
@@ -226,6 +306,10 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
         th.join(timeout=2.0)
         board.close()
         shared.close()
+        if firmware == "simavr":
+            import shutil
+
+            shutil.rmtree(workdir, ignore_errors=True)
 
 
 # ============================================================================ camera process
@@ -318,8 +402,12 @@ class LiveTwinBench:
         Start the emulated Dynamixel bus (IDs 1 and 2) in this process.
     jpeg_quality : int
         JPEG quality of the camera stream.
-    firmware : {"python"}
-        The board emulation.
+    firmware : {"python", "simavr"}
+        The board: :class:`~cflab.hardware.emulators.uno.EmulatedBoard` in the plant process,
+        or the compiled sketch in simavr (built on start; needs the firmware tools, see
+        :func:`firmware_available`), whose pins then drive the twin (its heartbeat stepper's
+        steps move the surface directly). The fault injections ``unplug``/``reset_firmware``
+        need the Python board.
 
     Attributes
     ----------
@@ -351,6 +439,7 @@ class LiveTwinBench:
         stage = stage or StageConfig(step_rate_hz=4000.0, settle_s=0.01)
         self.firmware = firmware
         self._procs: list = []
+        self._logs: list = []
         self._conns: dict = {}
         self._daq_modules: list = []
         self.dynamixel = None
@@ -398,8 +487,11 @@ class LiveTwinBench:
         env["CFLAB_LIVE_TWIN_KEY"] = _AUTHKEY[0].hex()
         env["PYTHONPATH"] = os.pathsep.join(p for p in [str(Path(__file__).resolve().parents[3]),
                                                          env.get("PYTHONPATH", "")] if p)
+        logf = open(self.folder / f"{role}.log", "wb")  # the helper's stderr, for diagnosis
+        self._logs.append(logf)
         proc = subprocess.Popen([sys.executable, "-m", "cflab.hardware.emulators.live_twin", role,
-                                 self._listener.address], env=env, stdin=subprocess.DEVNULL)
+                                 self._listener.address], env=env, stdin=subprocess.DEVNULL,
+                                stdout=logf, stderr=subprocess.STDOUT)
         self._procs.append(proc)
         # Listener.accept has no timeout: bound it on the listening socket (CPython's attribute)
         self._listener._listener._socket.settimeout(timeout_s)
@@ -407,7 +499,7 @@ class LiveTwinBench:
             conn = self._listener.accept()
         except OSError as exc:
             raise DeviceError(f"live-twin bench: the {role} process did not connect within "
-                              f"{timeout_s:g} s ({exc})") from None
+                              f"{timeout_s:g} s ({exc}){self._log_tail(role)}") from None
         conn.send_bytes(pickle.dumps(args))
         self._conns[role] = conn
 
@@ -415,13 +507,21 @@ class LiveTwinBench:
         conn = self._conns[which]
         if not conn.poll(timeout_s):
             raise DeviceError(f"live-twin bench: the {which} process did not answer within "
-                              f"{timeout_s:g} s")
+                              f"{timeout_s:g} s{self._log_tail(which)}")
         return conn.recv()
+
+    def _log_tail(self, role: str) -> str:
+        try:
+            text = (self.folder / f"{role}.log").read_text(errors="replace").strip()
+        except OSError:
+            return ""
+        return f"; its log ({self.folder / f'{role}.log'}) ends: {text[-800:]}" if text else ""
 
     def _wait_ready(self, which: str, timeout_s: float, expect: str = "ready") -> str:
         tag, value = self._recv(which, timeout_s)
         if tag != expect:
-            raise DeviceError(f"live-twin bench: the {which} process failed: {value}")
+            raise DeviceError(f"live-twin bench: the {which} process failed: {value}"
+                              f"{self._log_tail(which)}")
         return value
 
     def _ask(self, which: str, *msg, timeout_s: float = 10.0):
@@ -435,6 +535,11 @@ class LiveTwinBench:
         if isinstance(out, Exception):
             raise out
         return out
+
+    @property
+    def helper_pids(self) -> list[int]:
+        """Process ids of the camera and plant processes."""
+        return [p.pid for p in self._procs]
 
     # ------------------------------------------------------------------ devices
     def wrench(self) -> np.ndarray:
@@ -534,6 +639,9 @@ class LiveTwinBench:
                 p.wait(timeout=2.0)
         self._procs = []
         self._conns = {}
+        for f in self._logs:
+            f.close()
+        self._logs = []
         if self._listener is not None:
             self._listener.close()
             self._listener = None
