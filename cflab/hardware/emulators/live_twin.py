@@ -185,8 +185,11 @@ class _SimavrFirmware:
 
 
 def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_config: RigConfig,
-                seed: int, stage_step_m: float, hb_step_m: float, firmware: str) -> None:
+                seed: int, stage_step_m: float, hb_step_m: float, firmware: str,
+                plant: str = "manipulator") -> None:
     """Entry of the plant process (see the module notes)."""
+    if plant == "acquisition":
+        return _acquisition_main(cmd, frames_address, shared, manip, rig_config, seed, firmware)
     from cflab.hardware.emulators.uno import EmulatedBoard
     from cflab.sim.manipulator import ManipulatorTwin, TwinHeartbeat
 
@@ -312,6 +315,90 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
             shutil.rmtree(workdir, ignore_errors=True)
 
 
+def _acquisition_main(cmd, frames_address, shared, manip: ManipulatorConfig,
+                      rig_config: RigConfig, seed: int, firmware: str) -> None:
+    """The data-set rig as the plant: a :class:`cflab.sim.twin.UniplanarTwin` whose stage
+    follows the board's stage micro-steps (intermediate positions of a move included, in
+    increments of at most 15 micro-steps so the frictional contact follows the path); one
+    frame state per camera period of wall time; the DAQ samples its sensor wrench."""
+    from cflab.hardware.emulators.uno import EmulatedBoard
+    from cflab.sim.twin import UniplanarTwin
+
+    if firmware != "python":
+        raise ValueError("the acquisition plant runs on the Python board only")
+    tw = UniplanarTwin(rig_config, seed)
+    board = EmulatedBoard()
+    frames_out = Client(frames_address, authkey=_AUTHKEY[0])
+    shared = _Shared(shared)
+    lock = threading.Lock()
+    stop = threading.Event()
+    t_start = time.perf_counter()
+    truth_t: list[float] = []
+    truth_f: list[np.ndarray] = []
+    fps = manip.camera_fps
+
+    def physics() -> None:
+        sent_k = -1
+        while not stop.is_set():
+            time.sleep(0.002)
+            target = board.physical_position_steps
+            with lock:
+                while tw.stage.position_steps != target:
+                    d = int(np.clip(target - tw.stage.position_steps, -15, 15))
+                    tw.stage.move_steps(d)
+                now = time.perf_counter()
+                f = tw.tip_force_N
+                k = int((now - t_start) * fps)
+                new_frame = k > sent_k
+                if new_frame:
+                    sent_k = k
+                    truth_t.append(now)
+                    truth_f.append(f.copy())
+                    state = (k, now, np.asarray(tw.centreline_m), tw.face_centre_m(), f.copy())
+                wrench = tw.sensor_wrench()
+            shared.write(np.array([now, f[0], f[1], float(np.hypot(*f)),
+                                   tw.stage.position_m, 0.0, *wrench]))
+            if new_frame:
+                try:
+                    frames_out.send(state)
+                except (OSError, EOFError, BrokenPipeError):
+                    return
+
+    th = threading.Thread(target=physics, name="live twin acquisition", daemon=True)
+    th.start()
+    cmd.send(("ready", board.port))
+    try:
+        while True:
+            try:
+                msg = cmd.recv()
+            except EOFError:
+                break
+            what, args = msg[0], msg[1:]
+            if what == "close":
+                break
+            if what == "truth":
+                with lock:
+                    t, f = np.asarray(truth_t), np.asarray(truth_f).reshape(-1, 2)
+                sel = t >= float(args[0])
+                cmd.send((t[sel], f[sel]))
+            elif what == "applied":
+                cmd.send([])
+            elif what == "board":
+                cmd.send({"pwm": board.pwm, "watchdog_tripped": board.watchdog_tripped,
+                          "resets": board.resets, "unplugged": board.unplugged,
+                          "position_steps": board.position_steps, "firmware": firmware})
+            elif what in ("unplug", "reset"):
+                (board.unplug() if what == "unplug" else board.reset(float(args[0])))
+                cmd.send(True)
+            else:
+                cmd.send(ValueError(f"unknown command {what!r}"))
+    finally:
+        stop.set()
+        th.join(timeout=2.0)
+        board.close()
+        shared.close()
+
+
 # ============================================================================ camera process
 def _camera_main(cmd, manip: ManipulatorConfig, rig_config: RigConfig, seed: int,
                  jpeg_quality: int) -> None:
@@ -397,11 +484,17 @@ class LiveTwinBench:
     rig_config : RigConfig, optional
         Catheter, camera and contact of the rig (default the twin's defaults).
     stage : StageConfig, optional
-        The acquisition stage's geometry and speed (default: 4000 micro-steps/s, 10 ms settle).
+        The stage (default: manipulator 4000 micro-steps/s and a 10 ms settle; acquisition the
+        rig configuration's stage, i.e. the thesis protocol's).
     servos : bool
         Start the emulated Dynamixel bus (IDs 1 and 2) in this process.
     jpeg_quality : int
         JPEG quality of the camera stream.
+    plant : {"manipulator", "acquisition"}
+        The twin behind the devices: the control chapter's manipulator (insertion motor,
+        heartbeat, stage shifting the surface), or the data-set rig
+        (:class:`cflab.sim.twin.UniplanarTwin`, its stage driven by the board's micro-steps:
+        notebook 02 on the bench).
     firmware : {"python", "simavr"}
         The board: :class:`~cflab.hardware.emulators.uno.EmulatedBoard` in the plant process,
         or the compiled sketch in simavr (built on start; needs the firmware tools, see
@@ -423,7 +516,7 @@ class LiveTwinBench:
                  manip_config: ManipulatorConfig | None = None,
                  rig_config: RigConfig | None = None, stage: StageConfig | None = None,
                  servos: bool = True, jpeg_quality: int = 95, firmware: str = "python",
-                 start_timeout_s: float = 60.0) -> None:
+                 plant: str = "manipulator", start_timeout_s: float = 60.0) -> None:
         from cflab.hardware.emulators.dynamixel_bus import EmulatedDynamixel
 
         self._tmp = None
@@ -436,8 +529,13 @@ class LiveTwinBench:
         self.manip_config = manip_config or ManipulatorConfig()
         base = rig_config or RigConfig()
         self.rig_config = dataclasses.replace(base, backend="twin", hardware=None)
-        stage = stage or StageConfig(step_rate_hz=4000.0, settle_s=0.01)
+        if plant not in ("manipulator", "acquisition"):
+            raise ValueError(f"plant must be 'manipulator' or 'acquisition', got {plant!r}")
+        stage = stage or (StageConfig(step_rate_hz=4000.0, settle_s=0.01) if plant == "manipulator"
+                          else base.stage)
+        self.rig_config = dataclasses.replace(self.rig_config, stage=stage)
         self.firmware = firmware
+        self.plant = plant
         self._procs: list = []
         self._logs: list = []
         self._conns: dict = {}
@@ -455,7 +553,8 @@ class LiveTwinBench:
                         start_timeout_s)
             frames_address = self._wait_ready("camera", start_timeout_s, "listening")
             self._start("plant", (frames_address, self._shared.name, self.manip_config,
-                                  self.rig_config, self.seed, stage.step_m, hb_step_m, firmware),
+                                  self.rig_config, self.seed, stage.step_m, hb_step_m, firmware,
+                                  plant),
                         start_timeout_s)
             self._lock = threading.Lock()
             self.port = self._wait_ready("plant", start_timeout_s)
