@@ -32,7 +32,7 @@ from cflab.experiments.force_control import EXPERIMENTS, run_experiment, run_nam
 from cflab.rigs import open_rig
 
 __all__ = ["warm_up", "soak", "run_bench_run", "run_bench_control", "write_bench_metrics",
-           "bench_summary", "report_bench"]
+           "bench_summary", "report_bench", "acquire_on_bench", "compare_dataset_mae"]
 
 log = logging.getLogger(__name__)
 
@@ -251,4 +251,29 @@ def soak(estimator, pd, duration_s: float = 600.0, *, seed: int = 0,
            "rss_growth_bench_MB": (sum(rss1[1:]) - sum(rss0[1:])) / 2**20}
     out.update(timing_stats(res, timed))
     out.update(latency_stats(res, timed, exposures=exposures, actuations=actuations))
+    return out
+
+
+def acquire_on_bench(out: str | Path, plan, *, seed: int = 0, overwrite: bool = False):
+    """Acquire a data set through the real drivers on the live-twin bench's data-set rig
+    (``plant="acquisition"``), as notebook 02 does on the hardware backend."""
+    from cflab.acquisition import acquire
+    from cflab.hardware.emulators.live_twin import LiveTwinBench
+
+    with LiveTwinBench(seed=seed, plant="acquisition", servos=False) as lb:
+        with open_rig(lb.rig_file, backend="hardware", seed=seed) as rig:
+            return acquire(rig, out, plan, seed=seed, overwrite=overwrite)
+
+
+def compare_dataset_mae(bench_dataset: str | Path, twin_dataset: str | Path, *, seed: int = 0,
+                        epochs: int | None = None, cache_dir=None) -> dict:
+    """Train the chapter-4 estimator on each data set (same seed, split rule, configuration)
+    and compare their test MAE: ``{"bench_test_mae_N", "twin_test_mae_N", "ratio"}``."""
+    from cflab.models.workflow import train_estimator
+
+    out = {}
+    for label, ds in (("bench", bench_dataset), ("twin", twin_dataset)):
+        res = train_estimator(ds, seed=seed, epochs=epochs, cache_dir=cache_dir, progress=False)
+        out[f"{label}_test_mae_N"] = float(res.trained.metrics["mae_N"]["mean"])
+    out["ratio"] = out["bench_test_mae_N"] / out["twin_test_mae_N"]
     return out
