@@ -7,7 +7,12 @@
 * :mod:`~cflab.hardware.emulators.dynamixel_bus` — :class:`EmulatedDynamixel`, Dynamixel
   Protocol 2.0 on a pty;
 * :mod:`~cflab.hardware.emulators.virtual_bench` — :class:`VirtualBench`: all of them plus a
-  rig file, backed by the twin.
+  rig file, backed by the twin (pre-rendered video camera);
+* :mod:`~cflab.hardware.emulators.live_twin` — :class:`LiveTwinBench`: one twin integrated on the
+  wall clock behind the emulated UNO (or the compiled sketch in simavr), the DAQ stand-in and
+  an MJPEG camera (:mod:`~cflab.hardware.emulators.frame_server`, 127.0.0.1 only) that the
+  real OpenCV driver opens by URL;
+* :mod:`~cflab.hardware.emulators.simavr_board` — build the sketch and run it in simavr.
 
 Only this package (besides :mod:`cflab.sim` and :func:`cflab.open_rig`) may use the twin. Its
 modules import on use: ``from cflab.hardware.emulators.virtual_bench import virtual_bench``.
