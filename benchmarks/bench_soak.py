@@ -42,9 +42,12 @@ def run() -> list[Result]:
     if firmware == "simavr" and not firmware_available():
         why = "; simavr tools missing: Python board"
         firmware = "python"
-    pd = PDConfig(kp_pwm_per_N=1300.0, kd_pwm_s_per_N=35.0, period_s=1 / 30)
+    # Gentle gains: the soak measures timing, memory and the force bound over a long run, so the
+    # loop must keep running when the machine adds delays (tracking is scored in notebook 06).
+    pd = PDConfig(kp_pwm_per_N=600.0, kd_pwm_s_per_N=10.0, period_s=1 / 30)
     m = soak(_estimator(), pd, duration, bench_kwargs={"firmware": firmware})
-    tag = f"{duration:g} s, 33 ms, {m['firmware']} firmware{why}, stop: {m['stop_reason']}"
+    tag = (f"{duration:g} s, 33 ms, {m['firmware']} firmware{why}, stop: {m['stop_reason']} "
+           f"after {m['n_ticks_timed'] * pd.period_s:.0f} s")
     return [
         Result("soak: missed deadlines", float(m["missed_deadlines"]), float("nan"),
                m["n_ticks_timed"], tag, unit="ticks"),
@@ -54,9 +57,10 @@ def run() -> list[Result]:
                m["frame_age_p99_s"], m["n_ticks_timed"], "exposure to grab"),
         Result("soak: command to actuation (median, p99)", m["actuation_latency_p50_s"],
                m["actuation_latency_p99_s"], m["n_ticks_timed"], "host call to H-bridge"),
-        Result("soak: RSS growth host / bench", m["rss_growth_host_MB"],
-               m["rss_growth_bench_MB"], 1, "MB (median column: host, p99 column: bench)",
-               unit="MB"),
+        Result("soak: RSS growth, host process", m["rss_growth_host_MB"], float("nan"), 1,
+               "drivers, loop, estimator", unit="MB"),
+        Result("soak: RSS growth, bench processes", m["rss_growth_bench_MB"], float("nan"), 1,
+               "plant (twin + board) and camera", unit="MB"),
         Result("soak: max true force", m["max_true_N"], float("nan"), 1, "ceiling 0.45 N",
                unit="N"),
     ]
