@@ -78,7 +78,9 @@ def run_bench_run(estimator, experiment: str, pd, *, quick: bool = False, seed: 
     from cflab.hardware.emulators.live_twin import LiveTwinBench
 
     manip = manip_config or ManipulatorConfig()
-    with LiveTwinBench(seed=seed, manip_config=manip, **(bench_kwargs or {})) as lb:
+    # the chapter-4 bench has no servos (they turn the adaptive-imaging rig's handle)
+    kwargs = {"servos": False, **(bench_kwargs or {})}
+    with LiveTwinBench(seed=seed, manip_config=manip, **kwargs) as lb:
         with open_rig(lb.rig_file, backend="hardware", seed=seed) as rig:
             warm_up(estimator, rig)
             timed = TimedRig(lb.evaluation_rig(rig))
@@ -231,7 +233,8 @@ def soak(estimator, pd, duration_s: float = 600.0, *, seed: int = 0,
 
     manip = manip_config or ManipulatorConfig()
     ref = sine_reference(frequency_hz, 0.2, 0.2, duration_s=duration_s, ramp_s=3.0)
-    with LiveTwinBench(seed=seed, manip_config=manip, **(bench_kwargs or {})) as lb:
+    kwargs = {"servos": False, **(bench_kwargs or {})}
+    with LiveTwinBench(seed=seed, manip_config=manip, **kwargs) as lb:
         with open_rig(lb.rig_file, backend="hardware", seed=seed) as rig:
             warm_up(estimator, rig)
             timed = TimedRig(lb.evaluation_rig(rig))
