@@ -39,6 +39,7 @@ from cflab.config.hardware_section import (
     ServosConfig,
 )
 from cflab.config.io import config_from_dict, config_to_dict, load_config, save_config
+from cflab.config.realism import SOURCES, RealismConfig, rig_preset
 from cflab.config.rig_config import (
     BACKENDS,
     CameraConfig,
@@ -55,4 +56,5 @@ __all__ = [
     "ServoConfig", "ServosConfig", "HardwareConfig", "load_config", "save_config",
     "config_to_dict", "config_from_dict", "BACKENDS", "WATCHDOG_MS", "FIRMWARE_PINS",
     "XL430_TICKS_PER_REV", "DAQ_TERMINALS", "DAQ_TIMINGS", "DAQ_DRIVERS",
+    "RealismConfig", "SOURCES", "rig_preset",
 ]

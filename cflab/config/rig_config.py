@@ -25,6 +25,7 @@ from cflab._validation import (
 )
 from cflab.camera import CameraModel
 from cflab.config.hardware_section import HardwareConfig
+from cflab.config.realism import RealismConfig
 
 __all__ = ["CameraConfig", "CatheterConfig", "ContactConfig", "StageConfig", "SensorConfig",
            "RigConfig", "BACKENDS"]
@@ -265,6 +266,7 @@ class RigConfig(Validated):
         "stage": InstanceOf(StageConfig),
         "sensor": InstanceOf(SensorConfig),
         "hardware": InstanceOf(HardwareConfig, optional=True),
+        "realism": InstanceOf(RealismConfig, optional=True),
     }
 
     backend: str = "twin"
@@ -274,3 +276,5 @@ class RigConfig(Validated):
     stage: StageConfig = field(default_factory=StageConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     hardware: HardwareConfig | None = None
+    #: Twin only: bench error sources (:mod:`cflab.config.realism`); None is the ideal twin.
+    realism: RealismConfig | None = None

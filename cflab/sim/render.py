@@ -344,6 +344,11 @@ class RigRenderer:
         face_normal: np.ndarray,
         rng: np.random.Generator,
         extras: RenderExtras | Mapping | None = None,
+        *,
+        exposure_gain: float = 1.0,
+        blur_px: float = 0.0,
+        shot_noise_DN_per_e: float = 0.0,
+        effects_rng: np.random.Generator | None = None,
     ) -> np.ndarray:
         """Render one grey camera frame.
 
@@ -361,6 +366,11 @@ class RigRenderer:
             Used only for the per-frame sensor noise (not consumed when ``noise_std == 0``).
         extras : RenderExtras or mapping, optional
             Lighting gradient and distractor blobs (see :class:`RenderExtras`).
+        exposure_gain, blur_px, shot_noise_DN_per_e : float, optional
+            Bench camera effects (:mod:`cflab.sim.effects`; defaults: none): exposure gain of
+            the scene (auto exposure, flicker), Gaussian defocus blur of σ ``blur_px``, and
+            photon shot noise of variance ``shot_noise_DN_per_e · I`` grey levels² (drawn from
+            ``effects_rng``), all before the read noise.
 
         Returns
         -------
@@ -380,7 +390,7 @@ class RigRenderer:
         if self._sheath_roi is not None:
             sub = img[self._sheath_roi]
             sub += (np.float32(cfg.sheath_grey) - sub) * self._sheath_alpha
-        gain = self._vignette
+        vignette = self._vignette
         if extras is not None:
             h, w = img.shape
             for (cu, cv_), radius, grey in extras.blobs:
@@ -395,8 +405,17 @@ class RigRenderer:
                 sub += (np.float32(grey) - sub) * cov
             gx, gy = extras.lighting_gradient
             if gx or gy:
-                gain = gain * (1.0 + gx * self._u_rel + gy * self._v_rel)
-        img *= gain
+                vignette = vignette * (1.0 + gx * self._u_rel + gy * self._v_rel)
+        if blur_px > 0:
+            import cv2
+
+            img = cv2.GaussianBlur(img, (0, 0), float(blur_px), borderType=cv2.BORDER_REPLICATE)
+        img *= vignette
+        if exposure_gain != 1.0:
+            img *= np.float32(exposure_gain)
+        if shot_noise_DN_per_e > 0:
+            shot = np.sqrt(np.float32(shot_noise_DN_per_e) * np.maximum(img, 0.0))
+            img += shot * effects_rng.standard_normal(img.shape, dtype=np.float32)
         if cfg.noise_std > 0:
             noise = rng.standard_normal(dtype=np.float32, out=self._noise)
             noise *= np.float32(cfg.noise_std)

@@ -16,6 +16,14 @@ import numpy as np
 
 from cflab.config import RigConfig
 from cflab.devices import ResumePoint, Rig
+from cflab.sim.effects import (
+    STREAM_EFFECTS,
+    ShaftCreep,
+    camera_gain,
+    clamp_offset_m,
+    frame_exposure_times_s,
+    mjpeg_roundtrip,
+)
 from cflab.sim.mechanics import ContactFace, ContactState, RodContactSolver
 from cflab.sim.render import RigRenderer, SceneConfig
 from cflab.sim.twin_devices import SimClock, TwinCamera, TwinForceSensor, TwinStage
@@ -55,24 +63,54 @@ class UniplanarTwin:
         # The mechanics constrain the centreline's end to this line; the sensor's physical face
         # lies one shaft radius further along -normal, where the rounded tip touches it.
         origin = np.array([cat.length_m, 0.0]) - con.gap_m * normal
+        self.realism = config.realism  # bench error sources (None: the ideal twin)
+        r = self.realism
+        mu_static = con.mu * r.stick_slip_ratio if r is not None and r.stick_slip else None
         self.face = ContactFace(normal=tuple(normal), origin_m=tuple(origin),
-                                direction=tuple(normal), mu=con.mu)
+                                direction=tuple(normal), mu=con.mu, mu_static=mu_static)
         self.solver = RodContactSolver(cat.length_m, cat.ei_Nm2, self.face,
                                        stiffening_m=cat.stiffening_m)
         self.renderer = RigRenderer(scene_config(config), seed=self.seed)
         self.clock = SimClock()
         self.stage = TwinStage(config.stage, self.clock, on_move=self._on_move)
-        self.sensor = TwinForceSensor(config.sensor, self.clock, self.sensor_wrench, self.seed)
+        self.sensor = TwinForceSensor(config.sensor, self.clock, self.sensor_wrench, self.seed,
+                                      realism=self.realism)
         w, h = config.camera.intrinsics.image_size
         self.camera = TwinCamera(self.render, (w, h), self.seed, self.clock)
+        self._reset_mechanics()
+
+    # ------------------------------------------------------------------ physics
+    def _reset_mechanics(self) -> None:
+        r = self.realism
+        self.creep = (ShaftCreep(r.creep_fraction, r.creep_tau_s)
+                      if r is not None and r.creep else None)
+        self.base_offset_m = np.zeros(2)  # holder displacement (clamp compliance)
         self.state: ContactState = self.solver.initial_state()
         self.result = self.solver.step(0.0, self.state)
         self.state = self.result.state
+        self._before_move = None  # (centreline, face centre) before the last move
+        self.move_end_s = -np.inf
 
-    # ------------------------------------------------------------------ physics
     def _on_move(self, steps: int) -> None:
-        self.result = self.solver.step(steps * self.stage.step_m, self.state)
+        r = self.realism
+        if r is not None and (r.timing_skew or r.rolling_shutter):
+            self._before_move = (self.centreline_m, self.face_centre_m())
+        stage_m = steps * self.stage.step_m
+        if r is not None and r.clamp:
+            # the base moves by F/k: fixed point on the rod's effective travel (the rod is
+            # ~10 N/m against k >= 500 N/m, so three iterations converge to < 1e-6 relative)
+            offset, u = 0.0, self.base_offset_m
+            for _ in range(3):
+                res = self.solver.step(stage_m - offset, self.state)
+                offset, u = clamp_offset_m(res.force_on_tip_N, r.clamp_stiffness_N_per_m,
+                                           self.face.unit_normal, self.face.unit_direction)
+            self.result, self.base_offset_m = res, u
+        else:
+            self.result = self.solver.step(stage_m, self.state)
         self.state = self.result.state
+        self.move_end_s = self.clock.now_s() - self.stage.config.settle_s
+        if self.creep is not None:
+            self.creep.on_move(self.result.force_on_tip_N, self.move_end_s)
 
     @property
     def stage_m(self) -> float:
@@ -80,12 +118,18 @@ class UniplanarTwin:
 
     @property
     def tip_force_N(self) -> np.ndarray:
-        """True force the face exerts on the tip, (2,) N, bending-plane axes."""
+        """True force the face exerts on the tip now, (2,) N, bending-plane axes (relaxed
+        by the shaft's creep when that source is on)."""
+        if self.creep is not None:
+            return self.creep.force_N(self.clock.now_s())
         return np.asarray(self.result.force_on_tip_N, dtype=float)
 
     @property
     def centreline_m(self) -> np.ndarray:
-        """True shaft centreline (n, 2) in metres."""
+        """True shaft centreline (n, 2) in metres (displaced with the holder when the clamp
+        compliance is on)."""
+        if self.realism is not None and self.realism.clamp:
+            return self.result.centreline_m + self.base_offset_m
         return self.result.centreline_m
 
     def centreline_px(self) -> np.ndarray:
@@ -106,9 +150,35 @@ class UniplanarTwin:
                 + self.config.contact.face_centre_offset_m * np.asarray(self.face.unit_tangent))
 
     def render(self, rng: np.random.Generator, extras=None) -> np.ndarray:
-        """Render the current state as a camera frame."""
-        return self.renderer.render(self.centreline_m, self.face_centre_m(),
-                                    np.asarray(self.face.unit_normal), rng, extras)
+        """Render the current state as a camera frame (with the bench camera effects and the
+        frame-to-force timing skew of :attr:`realism`)."""
+        r = self.realism
+        normal = np.asarray(self.face.unit_normal)
+        if r is None:
+            return self.renderer.render(self.centreline_m, self.face_centre_m(), normal, rng,
+                                        extras)
+        erng = np.random.default_rng([self.seed, STREAM_EFFECTS, self.camera.frames])
+        t = self.clock.now_s()
+        if r.exposure_drift or r.flicker:
+            phase = np.random.default_rng([self.seed, STREAM_EFFECTS]).uniform(0, 2 * np.pi)
+            gain = camera_gain(r, t, erng, phase)
+        else:
+            gain = 1.0
+        optics = {"exposure_gain": gain, "blur_px": r.focus_blur_px if r.focus_blur else 0.0,
+                  "shot_noise_DN_per_e": r.shot_noise_DN_per_e if r.camera_shot_noise else 0.0,
+                  "effects_rng": erng}
+        img = self.renderer.render(self.centreline_m, self.face_centre_m(), normal, rng, extras,
+                                   **optics)
+        if (r.timing_skew or r.rolling_shutter) and self._before_move is not None:
+            rows_t = frame_exposure_times_s(r, t, img.shape[0], erng)
+            early = rows_t < self.move_end_s  # rows exposed before the last move ended
+            if early.any():
+                old_cl, old_face = self._before_move
+                before = self.renderer.render(old_cl, old_face, normal, rng, extras, **optics)
+                img[early] = before[early]
+        if r.mjpeg:
+            img = mjpeg_roundtrip(img, r.mjpeg_quality)
+        return img
 
     def ground_truth(self) -> dict:
         """True force and contact mode of the current state (recorded by the acquisition)."""
@@ -122,9 +192,7 @@ class UniplanarTwin:
         and restore the clock and the frame/read counters that key the noise."""
         self.solver = RodContactSolver(self.config.catheter.length_m, self.config.catheter.ei_Nm2,
                                        self.face, stiffening_m=self.config.catheter.stiffening_m)
-        self.state = self.solver.initial_state()
-        self.result = self.solver.step(0.0, self.state)
-        self.state = self.result.state
+        self._reset_mechanics()
         for steps in point.stage_steps:
             self.stage.set_position_steps(steps)
             self._on_move(steps)

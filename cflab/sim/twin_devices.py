@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from cflab.config import SensorConfig, StageConfig
+from cflab.config import RealismConfig, SensorConfig, StageConfig
 from cflab.devices import ForceReading, TravelLimitError
 from cflab.devices.ftsensor import (
     FTCalibration,
@@ -115,11 +115,16 @@ class TwinForceSensor:
     seed : int
     calibration : FTCalibration, optional
         Defaults to :func:`cflab.devices.ftsensor.synthetic_mini40_calibration`.
+    realism : RealismConfig, optional
+        Bench error sources (:mod:`cflab.config.realism`): ``sensor_noise`` adds white force
+        noise to every DAQ sample (as gauge volts, before quantisation and averaging);
+        ``sensor_drift`` adds the thermal zero drift. Default: none.
     """
 
     def __init__(self, config: SensorConfig, clock: SimClock,
                  wrench_source: Callable[[], np.ndarray], seed: int,
-                 calibration: FTCalibration | None = None) -> None:
+                 calibration: FTCalibration | None = None,
+                 realism: RealismConfig | None = None) -> None:
         self.config = config
         self.clock = clock
         self.wrench_source = wrench_source
@@ -134,11 +139,20 @@ class TwinForceSensor:
         self._tare = np.zeros(6)
         self.reads = 0
         self.tares = 0
+        self.realism = realism
+        if realism is not None and realism.sensor_drift:
+            a = np.random.default_rng([self.seed, STREAM_DRIFT, 1]).uniform(0, 2 * np.pi)
+            self._drift_dir = np.array([np.cos(a), np.sin(a), 0.0, 0.0, 0.0, 0.0])
 
     def bias_V(self, t_s: float) -> np.ndarray:
         """Bridge offsets (V) at time ``t_s``: fixed offsets plus the slow drift."""
         w = 2 * np.pi * t_s / self._drift_period[:, None]
-        return self._bias0 + (self._drift_amp * np.sin(w + self._drift_phase)).sum(axis=0)
+        bias = self._bias0 + (self._drift_amp * np.sin(w + self._drift_phase)).sum(axis=0)
+        r = self.realism
+        if r is not None and r.sensor_drift:  # thermal drift of the zero, in force units
+            f = r.sensor_drift_N * (1.0 - np.exp(-t_s / r.sensor_drift_tau_s))
+            bias = bias + self._sens @ (f * self._drift_dir)
+        return bias
 
     def raw_volts(self, rng: np.random.Generator | None = None) -> np.ndarray:
         """One averaged, quantised six-channel reading in volts.
@@ -152,6 +166,10 @@ class TwinForceSensor:
         clean = self._sens @ np.asarray(self.wrench_source(), dtype=float)
         v = clean + self.bias_V(self.clock.now_s())
         samples = v + rng.normal(0.0, cfg.gauge_noise_V, (cfg.samples_per_read, 6))
+        r = self.realism
+        if r is not None and r.sensor_noise:  # Mini40 force noise per DAQ sample, as volts
+            f_noise = rng.normal(0.0, r.sensor_noise_N, (cfg.samples_per_read, 3))
+            samples = samples + f_noise @ self._sens[:, :3].T
         volts = quantize_volts(samples, cfg.adc_bits, cfg.adc_range_V).mean(axis=0)
         self.clock.sleep(cfg.samples_per_read / 1000.0)  # 1 kS/s per channel
         return volts

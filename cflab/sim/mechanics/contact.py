@@ -42,7 +42,11 @@ class ContactFace:
     direction : tuple of float
         Stage travel direction (unit-normalised internally); ``direction . normal > 0``.
     mu : float, optional
-        Coulomb friction coefficient (-), >= 0.
+        Coulomb friction coefficient (-), >= 0; the kinetic one when ``mu_static`` is given.
+    mu_static : float, optional
+        Static friction coefficient (-), >= ``mu``: a stuck tip stays stuck while the
+        tangential force is within ``mu_static`` times the normal force, and slips on the
+        ``mu`` cone (stick–slip). Default: ``mu`` (plain Coulomb friction).
 
     Raises
     ------
@@ -54,12 +58,15 @@ class ContactFace:
     origin_m: tuple[float, float]
     direction: tuple[float, float]
     mu: float = 0.3
+    mu_static: float | None = None
 
     def __post_init__(self):
         n = _unit2("normal", self.normal)
         _vec2("origin_m", self.origin_m)
         d = _unit2("direction", self.direction)
         as_real("mu", self.mu, NONNEG)
+        if self.mu_static is not None and as_real("mu_static", self.mu_static) < self.mu:
+            raise ValueError(f"mu_static must be >= mu={self.mu}, got {self.mu_static!r}")
         if float(n @ d) <= 1e-12:
             raise ValueError(f"direction must satisfy direction . normal > 0, got "
                              f"direction={self.direction!r}, normal={self.normal!r}")
@@ -226,6 +233,7 @@ class RodContactSolver:
         self._dir = face.unit_direction
         self._origin = np.asarray(face.origin_m, dtype=float)
         self._mu = float(face.mu)
+        self._mu_static = self._mu if face.mu_static is None else float(face.mu_static)
         self._r0 = np.array([self.length_m, 0.0])
         self._force_scale = self.ei_Nm2 / self.length_m ** 2
         self._reset_warm()
@@ -394,7 +402,7 @@ class RodContactSolver:
             th, lam = stick
             ln = float(n @ lam)
             lt = float(t @ lam)
-            if ln > 0.0 and abs(lt) <= mu * ln:
+            if ln > 0.0 and abs(lt) <= self._mu_static * ln:
                 return "stick", anchor, th, lam
             if ln <= 0.0 and lt == 0.0:
                 return None

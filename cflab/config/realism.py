@@ -1,0 +1,274 @@
+"""Bench error sources of the twin (issue 20) and the named rig presets.
+
+:class:`RealismConfig` switches each physical error source of a real bench on or off and holds
+its parameters in SI units. Every source is OFF by default, and a :class:`RigConfig` without a
+``realism`` section (``realism=None``, the ``ideal`` preset) is the twin every other notebook
+uses, so no existing result changes. :data:`SOURCES` names each source, its main parameter and
+where that parameter's value comes from (a datasheet, a published measurement, or "assumed"
+with a plausible range); notebook 12 (the error budget) and ``figures/error_budget.csv`` read
+that table, so the value and its source are written in one place.
+
+The ``bench_realistic`` preset (:func:`rig_preset`) switches every source on with these values.
+One parameter has neither a datasheet nor a published value and is the one the issue allows to
+be calibrated on Table 3.1 row 2 alone: :data:`FITTED_PARAMETER` names it and records the
+fitted value and how it was fitted.
+
+Examples
+--------
+>>> from cflab.config.realism import rig_preset, SOURCES
+>>> rig_preset("ideal").realism is None
+True
+>>> cfg = rig_preset("bench_realistic")
+>>> all(getattr(cfg.realism, s.flag) for s in SOURCES)
+True
+>>> RealismConfig(mjpeg_quality=0)
+Traceback (most recent call last):
+...
+cflab.exceptions.ConfigError: realism.mjpeg_quality must be an integer in [1, 100], got 0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from cflab._validation import Flag, Integer, Real, Validated
+
+__all__ = ["RealismConfig", "Source", "SOURCES", "PRESETS", "rig_preset", "FITTED_PARAMETER",
+           "source_config", "all_sources_config"]
+
+
+@dataclass(frozen=True)
+class RealismConfig(Validated):
+    """Switchable bench error sources (all off by default). SI units; see :data:`SOURCES` for
+    each value's source.
+
+    Parameters
+    ----------
+    sensor_noise : bool
+        ATI Mini40 (SI-20-1) noise through the 16-bit DAQ: white noise on each DAQ sample of
+        Fx, Fy, Fz of standard deviation ``sensor_noise_N`` (injected as gauge volts, then
+        quantised and averaged like the signal).
+    sensor_noise_N : float
+        Per-sample force noise. The Mini40 datasheet gives the SI-20-1 Fx/Fy resolution as
+        1/200 N on a 16-bit DAQ (DIGEST.md). We read that resolution as two standard
+        deviations of the sample noise (σ = 2.5 mN); the reading is assumed (range σ = r/4 … r).
+    sensor_drift : bool
+        Thermal drift of the sensor's zero after the tare: ``drift_N·(1 − exp(−t/τ))`` along
+        a seed-fixed direction in the Fx–Fy plane.
+    sensor_drift_N, sensor_drift_tau_s : float
+        Drift amplitude and warm-up time constant. Assumed: ATI publishes no drift figure for
+        the Mini40 (its manuals tell users to re-bias because silicon gauges drift with
+        temperature); 20 mN (range 5–50 mN) over τ = 600 s (range 300–1800 s).
+    creep : bool
+        Viscoelastic relaxation of the polymer shaft, a standard linear solid (one-term Prony
+        series) applied through Boltzmann superposition to the force history: a deformation
+        held fixed carries ``F_el·(1 − g + g·exp(−t/τ))``. The shape is the elastic one (the
+        face holds the tip); only the force relaxes, so the same shape carries different
+        forces depending on the time since the move.
+    creep_fraction, creep_tau_s : float
+        Prony weight ``g`` and relaxation time ``τ``. Assumed: no relaxation data of the Blazer
+        II shaft is published; thermoplastic elastomers of catheter shafts (Pebax, nylon) relax
+        by roughly 10–30 % within seconds to minutes at room temperature; g = 0.15 (range
+        0.05–0.3), τ = 2 s (range 0.5–20 s).
+    stick_slip : bool
+        Static friction above kinetic at the tip (``mu_static = ratio · contact.mu``): the tip
+        sticks until the tangential load reaches the static cone, then slips on the kinetic one
+        — the loading/unloading hysteresis of the existing Coulomb contact plus stick–slip.
+    stick_slip_ratio : float
+        μs/μk. Assumed: 1.5 (range 1.2–2, typical of polymer on metal or plastic).
+    clamp : bool
+        Compliance of the third holder: the base of the deflectable section moves by
+        ``F / k`` under the tip load ``F`` (translational spring; the force's normal part
+        shortens the effective stage travel, the image shows the whole shaft displaced).
+    clamp_stiffness_N_per_m : float
+        ``k``. Assumed: a 3D-printed clamp gripping a polymer shaft; 2000 N/m (range
+        500–10000 N/m) — the base moves 0.2 mm at 0.4 N.
+    mjpeg : bool
+        The C920's MJPEG stream: each frame JPEG-encoded and decoded (``cv2.imencode``).
+    mjpeg_quality : int
+        JPEG quality 1–100. Assumed: the C920's on-board encoder quality is not published;
+        80 (range 60–95).
+    exposure_drift : bool
+        Auto-exposure drift: global gain ``1 + a·sin(2π t / T + φ)``.
+    exposure_drift_fraction, exposure_drift_period_s : float
+        ``a`` and ``T``. Assumed: 3 % (range 1–10 %) over 30 s (range 5–120 s).
+    flicker : bool
+        Mains flicker of the bench lighting: light ``I0·(1 + m·sin(2π·2f·t))`` integrated over
+        the exposure, frame phase random (the camera is not locked to the mains).
+    flicker_depth, mains_hz, exposure_s : float
+        Modulation depth ``m`` (assumed 0.1, range 0.02–0.3 for LED/fluorescent lamps), mains
+        frequency (60 Hz: the thesis's bench is in Montreal, Canada's mains frequency), and
+        the exposure time (assumed 5 ms, range 1–30 ms under bench lighting).
+    focus_blur : bool
+        Defocus of the C920's autofocus, a Gaussian blur.
+    focus_blur_px : float
+        Blur σ in px. Assumed: 0.8 px (range 0.3–2 px).
+    rolling_shutter : bool
+        The C920's rolling shutter: row ``r`` is exposed ``r · line_time_s`` after row 0, so
+        rows exposed before a move ended show the shape before the move. Only matters when a
+        frame overlaps a move (see ``timing_skew``).
+    line_time_s : float
+        Row readout time: 1/30 s over 480 rows (the frame period of the 640×480 mode at 30
+        frames/s; C920 datasheet frame rate).
+    camera_shot_noise : bool
+        Photon shot noise: extra grey-level variance ``k · I`` (on top of the read noise
+        ``camera.noise_std``, which the ideal twin has already).
+    shot_noise_DN_per_e : float
+        Conversion gain ``k`` in grey levels per electron. Assumed: a 1/3" webcam sensor of
+        ~3 µm pixels holds ~5000 e− at 255 DN, k ≈ 0.05 (range 0.02–0.2).
+    timing_skew : bool
+        Frame-to-force timing skew: the frame OpenCV returns was exposed ``U(0, max)`` before
+        the grab (a frame already in the driver's queue), so it can show the shaft before the
+        last move while the force is read after it.
+    frame_latency_max_s : float
+        Upper end of that latency. Assumed: up to 4 queued V4L2 buffers at 30 frames/s would
+        be 133 ms; we take 100 ms (range 33–133 ms).
+    """
+
+    _prefix = "realism"
+    _constraints = {
+        "sensor_noise": Flag(), "sensor_noise_N": Real(0.0, 10.0),
+        "sensor_drift": Flag(), "sensor_drift_N": Real(0.0, 10.0),
+        "sensor_drift_tau_s": Real(0.0, 1e6, lo_open=True),
+        "creep": Flag(), "creep_fraction": Real(0.0, 1.0, hi_open=True),
+        "creep_tau_s": Real(0.0, 1e6, lo_open=True),
+        "stick_slip": Flag(), "stick_slip_ratio": Real(1.0, 10.0),
+        "clamp": Flag(), "clamp_stiffness_N_per_m": Real(0.0, 1e9, lo_open=True),
+        "mjpeg": Flag(), "mjpeg_quality": Integer(1, 100),
+        "exposure_drift": Flag(), "exposure_drift_fraction": Real(0.0, 0.9),
+        "exposure_drift_period_s": Real(0.0, 1e6, lo_open=True),
+        "flicker": Flag(), "flicker_depth": Real(0.0, 1.0),
+        "mains_hz": Real(0.0, 1000.0, lo_open=True), "exposure_s": Real(0.0, 1.0, lo_open=True),
+        "focus_blur": Flag(), "focus_blur_px": Real(0.0, 50.0),
+        "rolling_shutter": Flag(), "line_time_s": Real(0.0, 1.0),
+        "camera_shot_noise": Flag(), "shot_noise_DN_per_e": Real(0.0, 100.0),
+        "timing_skew": Flag(), "frame_latency_max_s": Real(0.0, 10.0),
+    }
+
+    sensor_noise: bool = False
+    sensor_noise_N: float = 0.0025
+    sensor_drift: bool = False
+    sensor_drift_N: float = 0.020
+    sensor_drift_tau_s: float = 600.0
+    creep: bool = False
+    creep_fraction: float = 0.15
+    creep_tau_s: float = 2.0
+    stick_slip: bool = False
+    stick_slip_ratio: float = 1.5
+    clamp: bool = False
+    clamp_stiffness_N_per_m: float = 2000.0
+    mjpeg: bool = False
+    mjpeg_quality: int = 80
+    exposure_drift: bool = False
+    exposure_drift_fraction: float = 0.03
+    exposure_drift_period_s: float = 30.0
+    flicker: bool = False
+    flicker_depth: float = 0.10
+    mains_hz: float = 60.0
+    exposure_s: float = 0.005
+    focus_blur: bool = False
+    focus_blur_px: float = 0.8
+    rolling_shutter: bool = False
+    line_time_s: float = 1.0 / 30.0 / 480.0
+    camera_shot_noise: bool = False
+    shot_noise_DN_per_e: float = 0.05
+    timing_skew: bool = False
+    frame_latency_max_s: float = 0.100
+
+    @property
+    def any_enabled(self) -> bool:
+        return any(getattr(self, s.flag) for s in SOURCES)
+
+
+@dataclass(frozen=True)
+class Source:
+    """One error source: its switch, its main parameter and that value's source."""
+
+    name: str
+    flag: str
+    parameter: str
+    value_source: str
+    published: bool
+
+    def value(self, cfg: RealismConfig | None = None) -> float:
+        return getattr(cfg or RealismConfig(), self.parameter)
+
+
+#: The sources in the order of the error budget (force sensor, mechanics, camera, timing).
+SOURCES = (
+    Source("sensor_noise", "sensor_noise", "sensor_noise_N",
+           "datasheet: ATI Mini40 SI-20-1 Fx/Fy resolution 1/200 N on a 16-bit DAQ; read as 2σ "
+           "of the sample noise (assumed reading, range σ = r/4…r)", True),
+    Source("sensor_drift", "sensor_drift", "sensor_drift_N",
+           "assumed: 20 mN (range 5–50 mN) zero drift, warm-up τ = 600 s; ATI publishes none",
+           False),
+    Source("creep", "creep", "creep_fraction",
+           "assumed: SLS weight 0.15 (range 0.05–0.3), τ = 2 s (range 0.5–20 s); no relaxation "
+           "data of the shaft is published", False),
+    Source("stick_slip", "stick_slip", "stick_slip_ratio",
+           "assumed: μs/μk = 1.5 (range 1.2–2) on the twin's μk = contact.mu = 0.1", False),
+    Source("clamp", "clamp", "clamp_stiffness_N_per_m",
+           "assumed: 2000 N/m (range 500–10000 N/m), a 3D-printed holder", False),
+    Source("mjpeg", "mjpeg", "mjpeg_quality",
+           "assumed: JPEG quality 80 (range 60–95); the C920 encoder's is not published", False),
+    Source("exposure_drift", "exposure_drift", "exposure_drift_fraction",
+           "assumed: ±3 % gain (range 1–10 %), period 30 s", False),
+    Source("flicker", "flicker", "flicker_depth",
+           "assumed: depth 0.1 (range 0.02–0.3) at 2×60 Hz (Canadian mains, published), "
+           "5 ms exposure (assumed)", False),
+    Source("focus_blur", "focus_blur", "focus_blur_px",
+           "assumed: Gaussian σ 0.8 px (range 0.3–2 px)", False),
+    Source("rolling_shutter", "rolling_shutter", "line_time_s",
+           "datasheet: C920 640×480 at 30 frames/s, 1/30 s over 480 rows", True),
+    Source("camera_shot_noise", "camera_shot_noise", "shot_noise_DN_per_e",
+           "assumed: 0.05 DN/e− (range 0.02–0.2), ~5000 e− full well at 255 DN", False),
+    Source("timing_skew", "timing_skew", "frame_latency_max_s",
+           "assumed: frame latency U(0, 100 ms) (range 33–133 ms: 1–4 queued V4L2 buffers at "
+           "30 frames/s)", False),
+)
+
+#: The one parameter without a published value that the issue allows to be calibrated on
+#: Table 3.1 row 2 alone. ``None`` until fitted; see notebook 12 / the issue-20 report.
+FITTED_PARAMETER: dict | None = None
+
+
+def source_config(name: str, base: RealismConfig | None = None) -> RealismConfig:
+    """``base`` (default all off) with only source ``name`` switched on."""
+    names = [s.name for s in SOURCES]
+    if name not in names:
+        raise ValueError(f"unknown error source {name!r}; known: {', '.join(names)}")
+    src = SOURCES[names.index(name)]
+    return dataclasses.replace(base or RealismConfig(), **{src.flag: True})
+
+
+def all_sources_config(**overrides) -> RealismConfig:
+    """Every source switched on, with the stated values (``overrides`` replace parameters)."""
+    return RealismConfig(**{s.flag: True for s in SOURCES}, **overrides)
+
+
+def _bench_realistic():
+    from cflab.config.rig_config import RigConfig
+
+    kw = {}
+    if FITTED_PARAMETER is not None:
+        kw[FITTED_PARAMETER["parameter"]] = FITTED_PARAMETER["value"]
+    return RigConfig(realism=all_sources_config(**kw))
+
+
+def _ideal():
+    from cflab.config.rig_config import RigConfig
+
+    return RigConfig()
+
+
+#: Named rig configurations.
+PRESETS = {"ideal": _ideal, "bench_realistic": _bench_realistic}
+
+
+def rig_preset(name: str):
+    """A named :class:`~cflab.config.RigConfig`: ``"ideal"`` (the default twin, no error
+    source) or ``"bench_realistic"`` (every source of :data:`SOURCES` on)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown rig preset {name!r}; known: {', '.join(PRESETS)}")
+    return PRESETS[name]()

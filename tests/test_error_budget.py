@@ -1,0 +1,320 @@
+"""Bench error sources of the twin (issue 20): each off by default, each switched on alone changes
+the data the way its physics says."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from cflab.config import (
+    CameraConfig,
+    ContactConfig,
+    RigConfig,
+    SensorConfig,
+    config_from_dict,
+    config_to_dict,
+)
+from cflab.config.realism import (
+    SOURCES,
+    RealismConfig,
+    all_sources_config,
+    rig_preset,
+    source_config,
+)
+from cflab.exceptions import ConfigError
+from cflab.sim.effects import ShaftCreep, flicker_amplitude
+from cflab.sim.twin import UniplanarTwin
+
+SEED = 4
+
+
+def twin(realism=None, **cfg):
+    return UniplanarTwin(RigConfig(realism=realism, **cfg), seed=SEED)
+
+
+def ramp(t, n, steps):
+    """Move ``n`` times by ``steps`` micro-steps; after each: frame, reading, truth."""
+    t.sensor.tare()
+    out = []
+    for _ in range(n):
+        t.stage.move_steps(steps)
+        img = t.camera.grab()
+        r = t.sensor.read()
+        out.append((img, np.array([r.fx_N, r.fy_N]), t.tip_force_N.copy()))
+    return out
+
+
+# ------------------------------------------------------------------ off by default
+def test_every_source_is_off_by_default_and_in_the_ideal_preset():
+    assert RigConfig().realism is None and rig_preset("ideal") == RigConfig()
+    off = RealismConfig()
+    assert not off.any_enabled
+    assert {s.flag for s in SOURCES} <= {f.name for f in dataclasses.fields(off)}
+    real = rig_preset("bench_realistic").realism
+    assert all(getattr(real, s.flag) for s in SOURCES)
+    # the ideal rig file carries no realism section, so stored data-set identities are unchanged
+    assert "realism" not in config_to_dict(RigConfig())
+    cfg = rig_preset("bench_realistic")
+    assert config_from_dict(RigConfig, config_to_dict(cfg), "rig") == cfg
+    for s in SOURCES:
+        assert s.value_source and s.value(real) == getattr(real, s.parameter)
+
+
+def test_realism_with_every_source_off_is_the_ideal_twin_bit_for_bit():
+    a, b = ramp(twin(None), 4, 300), ramp(twin(RealismConfig()), 4, 300)
+    for (ia, fa, ta), (ib, fb, tb) in zip(a, b):
+        assert np.array_equal(ia, ib) and np.array_equal(fa, fb) and np.array_equal(ta, tb)
+
+
+def test_bad_values_are_refused_naming_the_field():
+    with pytest.raises(ConfigError, match="realism.creep_fraction"):
+        RealismConfig(creep_fraction=1.0)
+    with pytest.raises(ConfigError, match="realism.stick_slip_ratio"):
+        RealismConfig(stick_slip_ratio=0.5)
+    with pytest.raises(ValueError, match="unknown error source 'nope'"):
+        source_config("nope")
+    with pytest.raises(ValueError, match="unknown rig preset"):
+        rig_preset("nope")
+
+
+# ------------------------------------------------------------------ force sensor
+def _static_reads(realism, n=400, sleep_s=0.0):
+    t = twin(realism)
+    t.sensor.tare()
+    t.stage.move_steps(2000)
+    t.clock.sleep(sleep_s)
+    return np.array([[r.fx_N, r.fy_N] for r in (t.sensor.read() for _ in range(n))])
+
+
+def test_sensor_noise_adds_the_stated_force_noise_per_daq_sample():
+    ideal = _static_reads(None)
+    noisy = _static_reads(source_config("sensor_noise"))
+    sigma = RealismConfig().sensor_noise_N / np.sqrt(SensorConfig().samples_per_read)
+    extra = np.sqrt(noisy.var(axis=0) - ideal.var(axis=0))
+    np.testing.assert_allclose(extra, sigma, rtol=0.2)
+    # zero-mean: the means differ by the noise of the 400-read mean and of the tare (8 reads)
+    sd_mean = np.sqrt(sigma ** 2 / 400 + sigma ** 2 / 8)
+    assert np.allclose(noisy.mean(axis=0), ideal.mean(axis=0), atol=3 * sd_mean)
+
+
+def test_sensor_drift_follows_the_warm_up_law():
+    r = RealismConfig(sensor_drift=True)
+    for t_s in (60.0, 600.0, 3000.0):
+        d = _static_reads(r, 1, t_s)[0] - _static_reads(None, 1, t_s)[0]
+        expected = r.sensor_drift_N * (1 - np.exp(-t_s / r.sensor_drift_tau_s))
+        assert np.hypot(*d) == pytest.approx(expected, abs=2.5e-3)  # ± 2 DAQ counts
+
+
+# ------------------------------------------------------------------ mechanics
+def test_creep_force_at_fixed_shape_decays_with_the_stated_time_constant():
+    r = source_config("creep")
+    t = twin(r)
+    t.stage.move_steps(3000)
+    shape0 = t.centreline_m.copy()
+    f_el = np.asarray(t.result.force_on_tip_N)
+    t0 = t.move_end_s
+    times = np.array([0.05, 0.5, 1.0, 2.0, 4.0, 8.0, 30.0])
+    forces = []
+    for ts in times:
+        t.clock.t_s = t0 + ts
+        forces.append(np.hypot(*t.tip_force_N))
+    forces = np.array(forces)
+    np.testing.assert_array_equal(t.centreline_m, shape0)  # the same shape ...
+    f0 = np.hypot(*f_el)
+    g, tau = r.creep_fraction, r.creep_tau_s
+    # ... carries a force relaxing as F_el (1 − g + g e^(−t/τ)): fit τ from the decay
+    excess = forces - (1 - g) * f0
+    tau_fit = -1.0 / np.polyfit(times, np.log(excess), 1)[0]
+    assert tau_fit == pytest.approx(tau, rel=1e-6)
+    assert forces[-1] == pytest.approx((1 - g) * f0, rel=1e-5)
+    ideal = twin(None)
+    ideal.stage.move_steps(3000)
+    np.testing.assert_allclose(ideal.tip_force_N, f_el)  # the instantaneous force is elastic
+
+
+def test_creep_superposes_the_load_history():
+    c = ShaftCreep(0.2, 1.0)
+    c.on_move(np.array([1.0, 0.0]), 0.0)
+    c.on_move(np.array([2.0, 0.0]), 1.0)
+    # Boltzmann: 1·R(t) + 1·R(t − 1), R(s) = 0.8 + 0.2 e^(−s)
+    t = 2.5
+    expected = (0.8 + 0.2 * np.exp(-t)) + (0.8 + 0.2 * np.exp(-(t - 1.0)))
+    assert c.force_N(t)[0] == pytest.approx(expected, rel=1e-12)
+
+
+def _tangential_ratio(t, n=120, steps=9):
+    n_, tt = t.face.unit_normal, t.face.unit_tangent
+    modes, ratios = [], []
+    for _ in range(n):
+        t.stage.move_steps(steps)
+        f = t.tip_force_N
+        modes.append(t.state.mode)
+        ratios.append(abs(f @ tt) / max(f @ n_, 1e-12))
+    for _ in range(n // 2):  # unload
+        t.stage.move_steps(-steps)
+        f = t.tip_force_N
+        modes.append(t.state.mode)
+        if t.state.mode != "free":
+            ratios.append(abs(f @ tt) / max(f @ n_, 1e-12))
+    return modes, np.array(ratios)
+
+
+def test_stick_slip_sticks_up_to_the_static_cone_and_slips_on_the_kinetic_one():
+    # μk = 0.3 so that the tip sticks at the load reversal (with the twin's μ = 0.1 it slides
+    # at every step of a loading/unloading cycle: there the source changes nothing)
+    r, con = source_config("stick_slip"), ContactConfig(mu=0.3)
+    modes_i, ratio_i = _tangential_ratio(twin(None, contact=con), n=300, steps=10)
+    modes_s, ratio_s = _tangential_ratio(twin(r, contact=con), n=300, steps=10)
+    assert ratio_i.max() == pytest.approx(0.3, rel=1e-6)  # Coulomb: never outside μ
+    mu_s = 0.3 * r.stick_slip_ratio
+    assert 0.3 * 1.1 < ratio_s.max() <= mu_s * (1 + 1e-9)  # sticks beyond μk, up to μs
+    assert "stick" in modes_s and "slip" in modes_s
+    assert modes_s.count("stick") >= modes_i.count("stick")
+
+
+def test_clamp_compliance_moves_the_base_by_force_over_stiffness():
+    r = source_config("clamp")
+    t, ideal = twin(r), twin(None)
+    for x in (t, ideal):
+        x.stage.move_steps(4000)
+    f = t.tip_force_N
+    np.testing.assert_allclose(t.base_offset_m, f / r.clamp_stiffness_N_per_m, rtol=1e-5)
+    np.testing.assert_allclose(t.centreline_m[0], f / r.clamp_stiffness_N_per_m, rtol=1e-5)
+    # the compliant holder shortens the rod's travel by (n·u)/(n·d): less force than rigid
+    assert np.hypot(*f) < np.hypot(*ideal.tip_force_N)
+    softer = twin(RealismConfig(clamp=True, clamp_stiffness_N_per_m=200.0))
+    softer.stage.move_steps(4000)
+    assert np.hypot(*softer.tip_force_N) < np.hypot(*f)
+
+
+# ------------------------------------------------------------------ camera
+def _quiet(realism):
+    """Frames without read noise, so a camera effect is seen alone."""
+    return twin(realism, camera=CameraConfig(noise_std=0.0))
+
+
+def _top_edges_px(img, cols, threshold=100.0):
+    """Sub-pixel row of the shaft's upper edge (first crossing of ``threshold`` going down)."""
+    out = []
+    for c in cols:
+        col = img[:, c].astype(float)
+        j = int(np.argmax(col < threshold))
+        out.append(j - 1 + (col[j - 1] - threshold) / (col[j - 1] - col[j]))
+    return np.array(out)
+
+
+def test_mjpeg_shifts_the_edges_by_a_sub_pixel_amount():
+    ideal, jpeg = ramp(_quiet(None), 3, 2000), ramp(_quiet(source_config("mjpeg")), 3, 2000)
+    cols = np.arange(20, 150, 5)  # columns the shaft crosses in all three frames
+    shifts = np.concatenate([_top_edges_px(j[0], cols) - _top_edges_px(i[0], cols)
+                             for i, j in zip(ideal, jpeg)])
+    mean_abs = float(np.abs(shifts).mean())
+    # measured on this scene at quality 80: 0.028 px mean |shift|, 0.11 px at most
+    assert 0.01 < mean_abs < 0.3 and np.abs(shifts).max() < 1.0
+    for i, j in zip(ideal, jpeg):
+        assert np.array_equal(i[1], j[1])  # the forces are untouched
+    lower = ramp(_quiet(RealismConfig(mjpeg=True, mjpeg_quality=30)), 3, 2000)
+    shifts30 = np.concatenate([_top_edges_px(j[0], cols) - _top_edges_px(i[0], cols)
+                               for i, j in zip(ideal, lower)])
+    assert np.abs(shifts30).mean() > mean_abs  # coarser quantisation, larger shifts
+
+
+def test_exposure_drift_scales_the_frame_by_the_stated_gain():
+    r = source_config("exposure_drift")
+    a, b = _quiet(None), _quiet(r)
+    ratios = []
+    for _ in range(4):
+        for x in (a, b):
+            x.stage.move_steps(400)
+            x.clock.sleep(7.0)
+        ia, ib = a.camera.grab().astype(float), b.camera.grab().astype(float)
+        bright = ia > 150
+        ratios.append(np.median(ib[bright] / ia[bright]))
+    ratios = np.array(ratios)
+    assert np.all(np.abs(ratios - 1) <= r.exposure_drift_fraction + 0.005)
+    assert np.ptp(ratios) > r.exposure_drift_fraction / 2  # it drifts with time
+
+
+def test_flicker_amplitude_follows_the_exposure_integral_and_frames_vary():
+    r = RealismConfig()
+    assert flicker_amplitude(0.1, 60.0, 1 / 120) == pytest.approx(0.0, abs=1e-12)
+    a = flicker_amplitude(r.flicker_depth, r.mains_hz, r.exposure_s)
+    assert a == pytest.approx(0.1 * np.sin(np.pi * 0.6) / (np.pi * 0.6), rel=1e-9)
+    t, ideal = _quiet(source_config("flicker")), _quiet(None)
+    t.stage.move_steps(2000)
+    ideal.stage.move_steps(2000)
+    ref = ideal.camera.grab().astype(float)
+    bright = ref > 150
+    g = np.array([np.median(t.camera.grab().astype(float)[bright] / ref[bright])
+                  for _ in range(60)])
+    # gain 1 + a·sin(uniform phase): standard deviation a/√2
+    assert g.std() == pytest.approx(a / np.sqrt(2), rel=0.25)
+    assert np.all(np.abs(g - 1) <= a + 0.005)
+
+
+def test_focus_blur_widens_the_edges():
+    a, b = _quiet(None), _quiet(source_config("focus_blur"))
+    for x in (a, b):
+        x.stage.move_steps(2000)
+    ia, ib = a.camera.grab().astype(float), b.camera.grab().astype(float)
+    ga, gb = np.abs(np.diff(ia, axis=0)).max(axis=0), np.abs(np.diff(ib, axis=0)).max(axis=0)
+    cols = slice(20, 240)
+    assert np.median(gb[cols] / ga[cols]) < 0.85  # steepest edge slope falls
+    assert abs(ib.mean() - ia.mean()) < 0.5  # blur moves light, it does not add any
+
+
+def test_shot_noise_variance_grows_with_the_signal():
+    r = source_config("camera_shot_noise")
+    a, b = _quiet(None), _quiet(r)
+    for x in (a, b):
+        x.stage.move_steps(2000)
+    ia = a.camera.grab().astype(float)
+    diffs = np.array([b.camera.grab().astype(float) - ia for _ in range(8)])
+    for lo, hi in ((60, 90), (180, 230)):
+        m = (ia >= lo) & (ia < hi)
+        var = diffs[:, m].var()
+        # variance k·I plus the 1/12 grey-level² of rounding
+        assert var == pytest.approx(r.shot_noise_DN_per_e * ia[m].mean() + 1 / 12, rel=0.25)
+
+
+def _frames_before_move(realism, n=90):
+    """Per frame: the last image row that differs from the frame of the shaft after the move
+    (-1: none, the frame shows the present)."""
+    t = _quiet(realism)
+    ref = _quiet(None)
+    last = []
+    for _ in range(n):
+        for x in (t, ref):
+            x.stage.move_steps(60)
+        img, now = t.camera.grab(), ref.camera.grab()
+        rows = np.flatnonzero(np.any(img != now, axis=1))
+        last.append(int(rows.max()) if rows.size else -1)
+    return np.array(last)
+
+
+def test_timing_skew_shows_the_shaft_before_the_move_at_the_stated_rate():
+    r = source_config("timing_skew")
+    stale = _frames_before_move(r) >= 0
+    # latency U(0, L) beyond (settle + frame period) since the move ended
+    age_s = RigConfig().stage.settle_s + 1 / 30
+    p = (r.frame_latency_max_s - age_s) / r.frame_latency_max_s
+    assert stale.mean() == pytest.approx(p, abs=0.12)
+    # without the skew the protocol's settle delay keeps every frame after the move
+    assert np.all(_frames_before_move(RealismConfig(rolling_shutter=True), 20) == -1)
+
+
+def test_rolling_shutter_splits_stale_frames_by_row():
+    glob = _frames_before_move(RealismConfig(timing_skew=True))
+    roll = _frames_before_move(RealismConfig(timing_skew=True, rolling_shutter=True))
+    full = glob[glob >= 0].min()  # global shutter: the whole moved region is stale
+    assert np.all(glob[glob >= 0] >= full - 2)
+    # rolling shutter: in some stale frames only the rows exposed first (the top) are
+    assert np.any((roll >= 0) & (roll < full - 20))
+
+
+def test_all_sources_together_run_and_change_frames_and_forces():
+    a, b = ramp(twin(None), 3, 1500), ramp(twin(all_sources_config()), 3, 1500)
+    for (ia, fa, ta), (ib, fb, tb) in zip(a, b):
+        assert not np.array_equal(ia, ib) and not np.allclose(fa, fb)
