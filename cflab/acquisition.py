@@ -22,7 +22,7 @@ from cflab.dataset import DatasetWriter, load_dataset
 from cflab.devices import ResumePoint, Rig
 from cflab.exceptions import DatasetError, TravelLimitError
 
-__all__ = ["AcquisitionPlan", "AcquisitionResult", "acquire", "QUICK_SAMPLES",
+__all__ = ["AcquisitionPlan", "AcquisitionResult", "acquire", "iter_samples", "QUICK_SAMPLES",
            "QUICK_ESTIMATOR_PLAN", "FULL_TRAVEL_MICROSTEPS"]
 
 #: Samples of the notebooks' quick mode (the tests): the same travel, coarser.
@@ -129,6 +129,25 @@ class AcquisitionResult:
         return load_dataset(self.path).table
 
 
+def iter_samples(rig: Rig, plan: AcquisitionPlan, start: int = 0):
+    """The protocol's loop (Fig 2.3) from sample ``start``: move (blocks until acknowledged),
+    settle, grab a frame, read the forces. Yields ``(i, frame, values)``, ``values`` holding
+    the ``forces.csv`` columns. :func:`acquire` stores what it yields; the error budget
+    (:mod:`cflab.experiments.error_budget`) keeps it in memory."""
+    deltas = plan.step_deltas()
+    for i in range(start, plan.n_samples):
+        rig.stage.move_steps(int(deltas[i]))  # blocks until acknowledged
+        if plan.settle_s:
+            rig.clock.sleep(plan.settle_s)
+        frame = rig.camera.grab()
+        f = rig.sensor.read()
+        values = {"fx_N": f.fx_N, "fy_N": f.fy_N, "fz_N": f.fz_N,
+                  "stage_m": rig.stage.position_steps * rig.stage.step_m,
+                  "stage_steps": rig.stage.position_steps, "t_s": rig.clock.now_s(),
+                  **rig.ground_truth()}
+        yield i, frame, values
+
+
 def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, seed: int = 0,
             resume: bool = False, overwrite: bool = False,
             progress: bool = True) -> AcquisitionResult:
@@ -210,16 +229,7 @@ def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, s
     try:
         bar = tqdm(total=plan.n_samples, initial=done, desc="acquire", unit="sample",
                    disable=not progress)
-        for i in range(done, plan.n_samples):
-            rig.stage.move_steps(int(deltas[i]))  # blocks until acknowledged
-            if plan.settle_s:
-                rig.clock.sleep(plan.settle_s)
-            frame = rig.camera.grab()
-            f = rig.sensor.read()
-            values = {"fx_N": f.fx_N, "fy_N": f.fy_N, "fz_N": f.fz_N,
-                      "stage_m": rig.stage.position_steps * rig.stage.step_m,
-                      "stage_steps": rig.stage.position_steps, "t_s": rig.clock.now_s(),
-                      **rig.ground_truth()}
+        for i, frame, values in iter_samples(rig, plan, done):
             writer.append(i, frame, values)
             bar.update(1)
         bar.close()

@@ -27,7 +27,7 @@ from cflab.dataset import Dataset, load_dataset
 from cflab.vision.algorithm1 import CatheterNotFoundError
 from cflab.vision.features import FeatureSettings, points_to_vector
 
-__all__ = ["FeatureSet", "features_from_dataset", "CACHE_FORMAT"]
+__all__ = ["FeatureSet", "features_from_dataset", "features_from_points", "CACHE_FORMAT"]
 
 log = logging.getLogger(__name__)
 
@@ -112,6 +112,37 @@ def _load_cached(npz_path: Path, json_path: Path, fingerprint: str) -> FeatureSe
                       fingerprint=fingerprint, skipped=arrays["skipped"], from_cache=True)
 
 
+def _stack_points(points: list, settings: FeatureSettings):
+    """Settings with ``n_points`` resolved (from the longest frame when None) and the
+    stacked feature vectors."""
+    resolved = settings
+    if settings.n_points is None:
+        resolved = settings.with_n_points(max(len(p) for p in points))
+        log.info("n_points resolved to %d (dimension %d) from the longest frame",
+                 resolved.n_points, resolved.dimension)
+    X = np.stack([points_to_vector(p, resolved.n_points, resolved.fill) for p in points])
+    return resolved, X
+
+
+def features_from_points(points: list, y_N: np.ndarray, y_true_N: np.ndarray | None,
+                         settings: FeatureSettings, index: np.ndarray | None = None,
+                         skipped: np.ndarray | None = None) -> FeatureSet:
+    """A :class:`FeatureSet` from per-frame points already extracted (``settings.points``)
+    from frames held in memory, e.g. the error budget's (no data-set folder, no cache; the
+    fingerprint hashes the features and labels)."""
+    if not points:
+        raise CatheterNotFoundError("no frame holds a catheter")
+    resolved, X = _stack_points(points, settings)
+    y = np.asarray(y_N, float)
+    h = hashlib.sha256(X.tobytes())
+    h.update(y.tobytes())
+    true = None if y_true_N is None else np.asarray(y_true_N, float)
+    return FeatureSet(X=X, y_N=y, y_true_N=true,
+                      index=np.arange(len(X)) if index is None else np.asarray(index, np.int64),
+                      settings=resolved, fingerprint=h.hexdigest(),
+                      skipped=np.zeros(0, np.int64) if skipped is None else np.asarray(skipped))
+
+
 def features_from_dataset(dataset: Dataset | str | Path, settings: FeatureSettings | None = None, *,
                           cache_dir: str | Path | None = "data/processed", progress: bool = True,
                           on_missing: str = "raise", calibration: Any = None) -> FeatureSet:
@@ -181,12 +212,7 @@ def features_from_dataset(dataset: Dataset | str | Path, settings: FeatureSettin
     if skipped:
         log.warning("%s: %d frame(s) without catheter skipped: %s", dataset.path, len(skipped),
                     skipped[:10])
-    resolved = settings
-    if settings.n_points is None:
-        resolved = settings.with_n_points(max(len(p) for p in points))
-        log.info("n_points resolved to %d (dimension %d) from the longest frame",
-                 resolved.n_points, resolved.dimension)
-    X = np.stack([points_to_vector(p, resolved.n_points, resolved.fill) for p in points])
+    resolved, X = _stack_points(points, settings)
     rows = np.asarray(keep, dtype=np.int64)
     true = dataset.true_forces_N
     fs = FeatureSet(X=X, y_N=dataset.forces_N[rows], y_true_N=None if true is None else true[rows],

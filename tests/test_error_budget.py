@@ -318,3 +318,47 @@ def test_all_sources_together_run_and_change_frames_and_forces():
     a, b = ramp(twin(None), 3, 1500), ramp(twin(all_sources_config()), 3, 1500)
     for (ia, fa, ta), (ib, fb, tb) in zip(a, b):
         assert not np.array_equal(ia, ib) and not np.allclose(fa, fb)
+
+
+# ------------------------------------------------------------------ the budget's outputs
+def test_budget_csv_has_exactly_the_issue_columns_one_row_per_source_plus_all(tmp_path):
+    import pandas as pd
+
+    from cflab.experiments.error_budget import BUDGET_COLUMNS, ErrorBudget
+
+    rec = {"mae_ann_N": 0.003, "mae_svr_N": 0.004, "ambiguity_N": 0.001}
+    rows = [{"source": s.name, **rec} for s in SOURCES] + [{"source": "all", **rec}]
+    b = ErrorBudget(dict(rec), rows, rig_preset("bench_realistic").realism, 40, [0])
+    csv, details = b.save(tmp_path)
+    df = pd.read_csv(csv)
+    assert tuple(df.columns) == BUDGET_COLUMNS
+    assert list(df["source"]) == [s.name for s in SOURCES] + ["all"]
+    assert df["value_source"].str.len().min() > 10 and df["value"].notna().all()
+    assert list(pd.read_csv(details)["source"])[0] == "ideal"
+    b.plot({2: 0.021, 9: 0.028})
+
+
+def test_collect_features_keeps_labels_truth_and_frames_aligned():
+    from cflab.experiments.error_budget import collect_features, label_shape_ambiguity_N
+
+    fs = collect_features(None, 40, seed=1, skips=(15, 24))
+    assert fs[15].X.shape == (40, 36) and fs[24].X.shape == (40, 22)
+    assert np.abs(fs[15].y_true_N).max() < 0.5  # the thesis's travel: up to about 0.4 N
+    np.testing.assert_array_equal(fs[15].y_N, fs[24].y_N)
+    assert np.abs(fs[15].y_N - fs[15].y_true_N).max() < 0.01
+    assert label_shape_ambiguity_N(fs[15]) > 0
+
+
+def test_side_by_side_flags_the_target_ratio():
+    import pandas as pd
+
+    from cflab.experiments.error_budget import side_by_side
+
+    real = pd.DataFrame({"no": [2, 5], "method": ["ANN", "ANN"], "configuration": ["d", "d"],
+                         "feature_dim": [36, 36], "thesis_mae_N": [0.021, 0.0401],
+                         "mae_N": [0.021 * 1.31, 0.01], "mae_N_std": [0.001, 0.001],
+                         "dropout_reading": ["keep", "keep"]})
+    sbs = side_by_side(real, None).set_index("no")
+    assert not sbs.loc[2, "within_target"] and sbs.loc[2, "target_row"]
+    assert not sbs.loc[5, "target_row"]
+    assert sbs.loc[2, "realistic_over_thesis"] == pytest.approx(1.31)
