@@ -189,11 +189,16 @@ class UniplanarTwin:
     def resume(self, point: ResumePoint) -> None:
         """Continue from a stored acquisition: replay the mechanics through the stored stage
         positions (so contact states and solver warm starts are those of the original run),
-        and restore the clock and the frame/read counters that key the noise."""
+        and restore the clock and the frame/read counters that key the noise. (With the
+        ``creep`` source on, the stored samples' times are not kept, so the replayed moves are
+        spread evenly over the stored duration: the relaxation state is approximate.)"""
         self.solver = RodContactSolver(self.config.catheter.length_m, self.config.catheter.ei_Nm2,
                                        self.face, stiffening_m=self.config.catheter.stiffening_m)
         self._reset_mechanics()
-        for steps in point.stage_steps:
+        n = len(point.stage_steps)
+        for k, steps in enumerate(point.stage_steps):
+            if self.creep is not None:  # creep needs move times: spread evenly up to t_s
+                self.clock.t_s = float(point.t_s) * (k + 1) / n
             self.stage.set_position_steps(steps)
             self._on_move(steps)
         self.clock.t_s = float(point.t_s)
