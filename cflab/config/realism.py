@@ -229,7 +229,12 @@ SOURCES = (
 )
 
 #: The one parameter without a published value that the issue allows to be calibrated on
-#: Table 3.1 row 2 alone. ``None`` until fitted; see notebook 12 / the issue-20 report.
+#: Table 3.1 row 2 alone: ``flicker_depth`` (no published value; it acts frame by frame on
+#: what Algorithm 1's fixed threshold sees). Rule, fixed before the scan: row 2's test MAE on a
+#: thesis-size ``bench_realistic`` data set at depths 0.1, 0.3, 0.6, 1.0
+#: (:func:`cflab.experiments.error_budget.fit_on_row_2`, notebook 12 with ``FIT_SCAN``); the
+#: crossing of the thesis's 0.021 N (quoted) is adopted only inside the stated plausible range
+#: 0.02–0.3. ``None``: nothing adopted (every value is then a datasheet value or an assumption).
 FITTED_PARAMETER: dict | None = None
 
 
