@@ -235,6 +235,9 @@ SOURCES = (
 #: (:func:`cflab.experiments.error_budget.fit_on_row_2`, notebook 12 with ``FIT_SCAN``); the
 #: crossing of the thesis's 0.021 N (quoted) is adopted only inside the stated plausible range
 #: 0.02–0.3. ``None``: nothing adopted (every value is then a datasheet value or an assumption).
+#: Outcome of the scan (issue-20 report, seed 0, 2000 samples): row 2's MAE stayed below the
+#: thesis's at every depth up to full modulation (1.0), so there is no crossing and nothing was
+#: adopted.
 FITTED_PARAMETER: dict | None = None
 
 

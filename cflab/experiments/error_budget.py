@@ -133,6 +133,8 @@ def _budget_job(name: str, config: RigConfig | None, n_samples: int, seeds, epoc
            "label_error_N": float(np.abs(fs.y_N - fs.y_true_N).mean())}
     for no, key in ((2, "ann"), (9, "svr")):
         rec[f"mae_{key}_N"] = float(np.mean([r[no][0] for r in rows]))
+        rec[f"mae_{key}_std_N"] = (float(np.std([r[no][0] for r in rows], ddof=1))
+                                   if len(rows) > 1 else float("nan"))
         rec[f"mae_{key}_true_N"] = float(np.mean([r[no][1] for r in rows]))
     rec["wall_s"] = time.perf_counter() - t0
     return rec
@@ -214,7 +216,9 @@ class ErrorBudget:
     def plot(self, thesis_N: dict | None = None):
         """Waterfall: from the ideal twin's test MAE, each source's increase when switched on
         alone, the interaction (all together minus the sum), and all together; ANN and SVR
-        side by side; the thesis's values (quoted) as dashed lines."""
+        side by side; the thesis's values (quoted) as dashed lines. Each increase also holds
+        the seed-to-seed spread of the training (``mae_*_std_N`` in the details), which the
+        interaction bar absorbs."""
         import matplotlib.pyplot as plt
 
         fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), sharey=True)
