@@ -362,3 +362,17 @@ def test_side_by_side_flags_the_target_ratio():
     assert not sbs.loc[2, "within_target"] and sbs.loc[2, "target_row"]
     assert not sbs.loc[5, "target_row"]
     assert sbs.loc[2, "realistic_over_thesis"] == pytest.approx(1.31)
+
+
+def test_table_3_1_sweep_on_the_compiled_engine_has_the_keras_sweeps_columns():
+    from cflab.experiments.error_budget import collect_features
+    from cflab.models import TABLE_3_1
+    from cflab.models.training import run_table_3_1_seeds
+
+    fs = collect_features(None, 60, seed=2)
+    rows = [c for c in TABLE_3_1 if c.no in (2, 9)]
+    kw = {"configs": rows, "epochs": 2, "n_jobs": 1, "readings": ("keep",)}
+    compiled = run_table_3_1_seeds(fs, 60, [0, 1], engine="compiled", **kw).to_pandas()
+    keras = run_table_3_1_seeds(fs, 60, [0, 1], **kw).to_pandas()
+    assert list(compiled.columns) == list(keras.columns)
+    assert compiled["mae_N"].notna().all() and (compiled["epochs_run"].iloc[0] == 2)

@@ -561,7 +561,8 @@ class Table31Sweep:
 
 
 def _sweep_worker(args):
-    key, config, X, y, split, y_true, epochs, seed, reading = args
+    key, config, X, y, split, y_true, epochs, seed, reading, *rest = args
+    engine = rest[0] if rest else "keras"
     os.environ["TF_NUM_INTRAOP_THREADS"] = "1"
     os.environ["TF_NUM_INTEROP_THREADS"] = "1"
     res = train_config(
@@ -573,6 +574,7 @@ def _sweep_worker(args):
         epochs=epochs,
         random_state=seed,
         dropout_reading=reading,
+        engine=engine,
     )
     res.pipeline = None
     if config.method != "SVR":  # free the graphs: the worker trains many models in turn
@@ -592,11 +594,13 @@ def run_table_3_1_seeds(
     n_jobs: int = 2,
     readings=("keep", "drop"),
     fingerprint: str = "",
+    engine: str = "keras",
 ) -> Table31Sweep:
     """Table 3.1 for every seed in ``seeds`` (seed ``s``: split ``make_split(n_samples, s)`` and
     initialisation ``random_state = s``), the dropout rows also under the other readings in
     ``readings``. All fits go to one ``joblib`` pool of ``n_jobs`` worker processes (heaviest
-    first); results do not depend on ``n_jobs``."""
+    first); results do not depend on ``n_jobs``. ``engine``: ``"keras"`` (``fit``) or
+    ``"compiled"`` (the same procedure as a compiled epoch loop, 4–5× faster; notebook 12)."""
     from joblib import Parallel, delayed
 
     from cflab.models.splits import make_split
@@ -622,6 +626,7 @@ def run_table_3_1_seeds(
                         epochs,
                         s,
                         reading,
+                        engine,
                     )
                 )
     jobs.sort(
