@@ -11,7 +11,8 @@ import pytest
 MODULES = ["cflab", "cflab._validation", "cflab.config", "cflab.rigs", "cflab.dataset",
            "cflab.acquisition", "cflab.vision.calibration", "cflab.models.estimator",
            "cflab.models.workflow", "cflab.control.pd", "cflab.control.loop",
-           "cflab.control.controllers", "cflab.camera"]
+           "cflab.control.controllers", "cflab.camera", "cflab.config.realism",
+           "cflab.sim.effects"]
 
 
 @pytest.mark.parametrize("name", MODULES)
