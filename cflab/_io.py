@@ -10,9 +10,8 @@ from pathlib import Path
 
 from cflab.exceptions import StorageError
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "storage_error", "check_writable_dir",
-           "check_writable_file",
-           "TMP_SUFFIX"]
+__all__ = ["quick_from_env", "atomic_write_bytes", "atomic_write_text", "storage_error",
+           "check_writable_dir", "check_writable_file", "TMP_SUFFIX"]
 
 #: Suffix of the temporary files :func:`atomic_write_bytes` renames into place.
 TMP_SUFFIX = ".tmp"
@@ -108,3 +107,24 @@ def check_writable_file(path: str | Path, what: str = "output file") -> Path:
         raise StorageError(errno.EISDIR, f"{what} {path} is a folder, not a file", str(path))
     check_writable_dir(path.parent if str(path.parent) else Path("."), f"folder of the {what}")
     return path
+
+
+def quick_from_env(default: bool = False) -> bool:
+    """``True`` when the environment variable ``CFLAB_QUICK`` is ``1`` (``true``, ``yes``):
+    how ``make reproduce QUICK=1`` and ``CFLAB_QUICK=1 jupyter lab`` switch every notebook's
+    ``QUICK`` parameter without editing it. Unset or empty: ``default``; anything else is an
+    error naming the value.
+
+    >>> import os; os.environ["CFLAB_QUICK"] = "1"; quick_from_env()
+    True
+    >>> del os.environ["CFLAB_QUICK"]; quick_from_env()
+    False
+    """
+    text = os.environ.get("CFLAB_QUICK", "").strip().lower()
+    if not text:
+        return default
+    if text in ("1", "true", "yes", "on"):
+        return True
+    if text in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"CFLAB_QUICK must be 1 or 0 (true/false), got {text!r}")

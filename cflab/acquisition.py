@@ -131,7 +131,7 @@ class AcquisitionResult:
 
 def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, seed: int = 0,
             resume: bool = False, overwrite: bool = False,
-            progress: bool = True) -> AcquisitionResult:
+            progress: bool = True, on_sample=None) -> AcquisitionResult:
     """Run the acquisition protocol on ``rig`` and store a data set in ``out``.
 
     Parameters
@@ -149,6 +149,10 @@ def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, s
         Replace a data set of a different configuration in ``out``.
     progress : bool
         Show a ``tqdm`` progress bar (``False`` for scripts and logs).
+    on_sample : callable, optional
+        ``on_sample(index, frame, values)`` after each sample is stored (``values``: the row's
+        columns, e.g. ``fx_N``); a live plot, e.g.
+        :class:`cflab.reporting.panels.AcquisitionPanel`. It must not modify ``frame``.
 
     Returns
     -------
@@ -222,6 +226,8 @@ def acquire(rig: Rig, out: str | Path, plan: AcquisitionPlan | None = None, *, s
                       **rig.ground_truth()}
             writer.append(i, frame, values)
             bar.update(1)
+            if on_sample is not None:
+                on_sample(i, frame, values)
         bar.close()
     finally:
         writer.close()

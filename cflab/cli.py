@@ -53,21 +53,28 @@ _nonneg_int = _int_at_least(0)
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from cflab.reporting.notebooks import list_notebooks, run_notebook
+    from cflab._io import quick_from_env
+    from cflab.reporting.notebooks import export_html, list_notebooks, run_notebook
     from cflab.reporting.report import write_report
 
-    params = {"QUICK": True} if args.quick else {}
+    # Quick mode (--quick or CFLAB_QUICK=1, as `make reproduce QUICK=1` sets): small sizes, and
+    # its own folders (data/quick, figures/quick, build/quick), so full results are never touched.
+    quick = args.quick or quick_from_env()
+    figures = Path(args.figures) / "quick" if quick else Path(args.figures)
+    out = Path(args.out or ("build/quick/notebooks" if quick else "build/notebooks"))
+    # The notebooks put quick runs into FIGURES_DIR/quick themselves: pass the base folder.
+    params = {"QUICK": quick, "FIGURES_DIR": str(Path(args.figures).resolve())}
     runs = []
     for nb in list_notebooks(args.notebooks):
         if args.only and not any(nb.name.startswith(o) for o in args.only):
             continue
-        run = run_notebook(nb, Path(args.out) / nb.name, params)
+        run = run_notebook(nb, out / nb.name, params)
         runs.append(run)
-        log.info("%-40s %7.1f s", nb.name, run.wall_s)
-    path = write_report(args.figures)
+        html = export_html(run.output, figures / "notebooks")
+        sys.stdout.write(f"{nb.name:40s} {run.wall_s:8.1f} s  -> {run.output}, {html}\n")
+        sys.stdout.flush()
+    path = write_report(figures)
     total = sum(r.wall_s for r in runs)
-    for r in runs:
-        sys.stdout.write(f"{r.source.name:40s} {r.wall_s:8.1f} s\n")
     sys.stdout.write(f"{'total':40s} {total:8.1f} s\nreport: {path}\n")
     return 0
 
@@ -280,14 +287,19 @@ def _resume_command(argv: list[str]) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``python -m cflab``."""
     p = argparse.ArgumentParser(prog="python -m cflab", description=__doc__.splitlines()[0])
-    p.add_argument("-v", "--verbose", action="store_true", help="DEBUG logging")
+    p.add_argument("-v", "--verbose", action="store_true",
+                   help="DEBUG logging (default: warnings and errors only)")
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("reproduce", help="execute all notebooks and write figures/REPORT.md")
     r.add_argument("--notebooks", default="notebooks")
-    r.add_argument("--out", default="build/notebooks", help="folder for executed copies")
-    r.add_argument("--figures", default="figures")
-    r.add_argument("--quick", action="store_true", help="run in quick mode (small sizes)")
+    r.add_argument("--out", default=None, help="folder for executed copies (default "
+                   "build/notebooks; quick: build/quick/notebooks)")
+    r.add_argument("--figures", default="figures",
+                   help="figures folder (quick runs write into its quick/ sub-folder); the "
+                        "executed notebooks go to <figures>/notebooks/ as HTML")
+    r.add_argument("--quick", action="store_true",
+                   help="run in quick mode (small sizes, own folders); also CFLAB_QUICK=1")
     r.add_argument("--only", nargs="*", help="notebook number prefixes to run, e.g. 00 02")
     r.set_defaults(func=_cmd_reproduce)
 
@@ -358,8 +370,10 @@ def main(argv: list[str] | None = None) -> int:
 
     args = p.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+    # Quiet by default (warnings and errors); -v shows cflab's INFO and DEBUG lines.
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("cflab").setLevel(logging.DEBUG if args.verbose else logging.WARNING)
     logging.captureWarnings(True)
     from cflab._io import storage_error
     from cflab.exceptions import CflabError

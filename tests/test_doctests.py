@@ -10,7 +10,8 @@ import pytest
 
 MODULES = ["cflab", "cflab._validation", "cflab.config", "cflab.rigs", "cflab.dataset",
            "cflab.acquisition", "cflab.vision.calibration", "cflab.models.estimator",
-           "cflab.models.workflow", "cflab.control.pd", "cflab.control.loop", "cflab.camera"]
+           "cflab.models.workflow", "cflab.control.pd", "cflab.control.loop", "cflab.camera",
+           "cflab._io", "cflab.experiments.prepare", "cflab.reporting.report"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -46,7 +46,7 @@ def test_notebook_runs_in_quick_mode(nb, notebook_workspace):
     errors = [o for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", [])
               if o.get("output_type") == "error"]
     assert not errors
-    frag = ws["figures"] / "report" / f"{nb.stem}.json"
+    frag = ws["figures"] / "quick" / "report" / f"{nb.stem}.json"  # quick runs: their own folder
     assert frag.exists(), f"{nb.name} did not record its REPORT.md section"
     assert json.loads(frag.read_text())["quick"] is True
 

@@ -25,7 +25,7 @@ def test_import_sets_tf_quiet_and_does_not_import_tensorflow():
            if k not in ("TF_CPP_MIN_LOG_LEVEL", "TF_ENABLE_ONEDNN_OPTS")}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                          check=True).stdout.split()
-    assert out == ["2", "0", "False"]
+    assert out == ["3", "0", "False"]
 
 
 def test_cli_version():

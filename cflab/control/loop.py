@@ -250,8 +250,8 @@ def _true_force(rig) -> float:
 
 def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *,
              safety: SafetyConfig | None = None, name: str = "run", seed: int = 0,
-             heartbeat: tuple[float, float] | None = None, progress: bool = False
-             ) -> ControlResult:
+             heartbeat: tuple[float, float] | None = None, progress: bool = False,
+             trip_log_level: int = logging.WARNING) -> ControlResult:
     """Run one closed-loop experiment.
 
     Parameters
@@ -272,6 +272,12 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
         Start the heartbeat simulator for the run.
     progress : bool
         ``tqdm.auto`` progress bar.
+    trip_log_level : int
+        Level of the log line saying why the run stopped early (a safety trip: ceiling, lost
+        vision, refused frame, lost link) and of the "stopped by" line. A trip is the safety
+        system working, not a software error: WARNING by default; a gain search, where a
+        trial hitting the ceiling is an expected outcome, passes ``logging.DEBUG``. Faults of
+        the stop itself (the motor cannot be stopped or retracted) stay at ERROR.
 
     Returns
     -------
@@ -317,6 +323,10 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
         bar = tqdm(total=n, desc=name, unit="tick", leave=False)
     have_estimate = True
     assessed = hasattr(estimator, "predict_with_ood")  # ForceEstimator.assess as a tuple
+
+    def _trip(msg: str, *args) -> None:  # a safety stop: the cause, at the caller's level
+        log.log(trip_log_level, msg, *args)
+
     has_guard = getattr(estimator, "ood", None) is not None and assessed
     ood_log: list[tuple[float, float, bool]] = []  # (t, score, flagged) of every tick's frame
     ood_run = 0
@@ -339,7 +349,7 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
                 frame = cam.grab()
             except Exception as exc:  # noqa: BLE001 - any camera failure is a fault
                 reason, have_estimate = "camera_error", False
-                log.error("%s: camera failed at t=%.3f s (%s): retracting", name, t_rel, exc)
+                _trip("%s: camera failed at t=%.3f s (%s): retracting", name, t_rel, exc)
                 rows.append((t_rel, f_des, np.nan, f_true, 0.0))
                 break
             if prev_frame is not None and frame is prev_frame or (
@@ -350,7 +360,7 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
             prev_frame = frame
             if repeats > safety.max_repeated_frames:
                 reason, have_estimate = "frozen_frames", False
-                log.error("%s: %d identical frames in a row at t=%.3f s: retracting", name,
+                _trip("%s: %d identical frames in a row at t=%.3f s: retracting", name,
                           repeats + 1, t_rel)
                 rows.append((t_rel, f_des, np.nan, f_true, 0.0))
                 break
@@ -366,24 +376,24 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
                 f_est = float(np.hypot(f_xy[0], f_xy[1]))
             except CatheterNotFoundError as exc:
                 reason, have_estimate = "catheter_lost", False
-                log.error("%s: catheter not found at t=%.3f s (%s): retracting", name, t_rel, exc)
+                _trip("%s: catheter not found at t=%.3f s (%s): retracting", name, t_rel, exc)
                 rows.append((t_rel, f_des, np.nan, f_true, 0.0))
                 break
             except OutOfDistributionError as exc:
                 reason, have_estimate = "out_of_distribution", False
-                log.error("%s: estimator refused the frame at t=%.3f s (%s): retracting", name,
+                _trip("%s: estimator refused the frame at t=%.3f s (%s): retracting", name,
                           t_rel, exc)
                 rows.append((t_rel, f_des, np.nan, f_true, 0.0))
                 break
             if not math.isfinite(f_est):
                 reason, have_estimate = "nan_estimate", False
-                log.error("%s: non-finite estimate at t=%.3f s: retracting", name, t_rel)
+                _trip("%s: non-finite estimate at t=%.3f s: retracting", name, t_rel)
                 rows.append((t_rel, f_des, np.nan, f_true, 0.0))
                 break
             ood_run = ood_run + 1 if flagged else 0
             if ood_run >= safety.ood_frames:
                 reason, have_estimate = "out_of_distribution", False
-                log.error("%s: %d frames in a row unlike the training data at t=%.3f s "
+                _trip("%s: %d frames in a row unlike the training data at t=%.3f s "
                           "(OOD score %.3f px): retracting", name, ood_run, t_rel, _score)
                 rows.append((t_rel, f_des, np.nan, f_true, 0.0))
                 break
@@ -395,7 +405,7 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
             predicted = f_est + (max(rate, 0.0) * horizon_s if safety.lookahead else 0.0)
             if f_est > safety.ceiling_N or predicted > safety.ceiling_N:
                 reason = "ceiling"
-                log.error("%s: estimate %.3f N (predicted %.3f N) above the %.3f N ceiling at "
+                _trip("%s: estimate %.3f N (predicted %.3f N) above the %.3f N ceiling at "
                           "t=%.3f s: retracting", name, f_est, predicted, safety.ceiling_N, t_rel)
                 rows.append((t_rel, f_des, f_est, f_true, 0.0))
                 break
@@ -407,7 +417,7 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
                 motor.set_pwm(duty)
             except LinkLostError as exc:
                 reason = "link_lost"
-                log.error("%s: link to the motor lost at t=%.3f s (%s)", name, t_rel, exc)
+                _trip("%s: link to the motor lost at t=%.3f s (%s)", name, t_rel, exc)
                 rows.append((t_rel, f_des, f_est, f_true, np.nan))
                 break
             rows.append((t_rel, f_des, f_est, f_true, float(duty)))
@@ -448,7 +458,7 @@ def run_loop(rig, estimator, reference: Reference, pd: PDConfig | None = None, *
                         np.asarray(iters), ood_t_s=ood[:, 0], ood_score_px=ood[:, 1],
                         ood_flagged=ood[:, 2].astype(bool))
     if reason != "completed":
-        log.warning("%s: stopped by %s at t=%.3f s", name, reason, t_stop)
+        _trip("%s: stopped by %s at t=%.3f s", name, reason, t_stop)
     return res
 
 

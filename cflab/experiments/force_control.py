@@ -45,7 +45,7 @@ from cflab.control.performance import rms_error, step_metrics
 from cflab.control.references import Reference, levels_reference, sine_reference, step_reference
 from cflab.rigs import open_manipulator_rig
 
-__all__ = ["EXPERIMENTS", "HEARTBEAT", "PERIODS_S", "run_name", "make_reference",
+__all__ = ["EXPERIMENTS", "HEARTBEAT", "PERIODS_S", "run_name", "make_reference", "gain_explorer",
            "run_experiment", "run_metrics", "run_suite", "write_metrics", "tune_gains",
            "TuningResult", "plant_limits", "plot_fig_4_7", "plot_fig_4_8", "THESIS"]
 
@@ -140,10 +140,14 @@ def _open(manip_config, seed: int, render: bool):
 
 def run_experiment(estimator, experiment: str, pd: PDConfig, *, beating: bool = False,
                    quick: bool = False, manip_config=None, safety: SafetyConfig | None = None,
-                   seed: int = 0, progress: bool = False, rig=None) -> ControlResult:
+                   seed: int = 0, progress: bool = False, rig=None,
+                   trip_log_level: int = logging.WARNING) -> ControlResult:
     """One experiment on a fresh twin (or on ``rig``); metrics in ``result.metrics``.
 
     ``estimator=None`` runs the fast surrogate (:class:`TruthFrameEstimator`, unrendered twin).
+    ``trip_log_level``: level of the line saying why a run stopped early (see
+    :func:`cflab.control.loop.run_loop`); the suites pass INFO, since their result tables carry
+    every run's ``stop_reason``.
     """
     ref = make_reference(experiment, quick=quick)
     if rig is None:
@@ -151,20 +155,27 @@ def run_experiment(estimator, experiment: str, pd: PDConfig, *, beating: bool = 
     est = estimator if estimator is not None else TruthFrameEstimator(0.01, seed)
     res = run_loop(rig, est, ref, pd, safety=safety,
                    name=run_name(experiment, pd.period_s, beating),
-                   seed=seed, heartbeat=HEARTBEAT if beating else None, progress=progress)
+                   seed=seed, heartbeat=HEARTBEAT if beating else None, progress=progress,
+                   trip_log_level=trip_log_level)
     res.metrics = run_metrics(res, ref)
     return res
 
 
 def run_suite(estimator, gains: dict, *, quick: bool = False, manip_config=None, seed: int = 0,
-              beating=(False, True), experiments=EXPERIMENTS, progress: bool = False,
+              beating=(False, True), experiments=EXPERIMENTS, progress: bool = True,
               safety: SafetyConfig | None = None) -> dict:
-    """All experiments for every ``{period_label: PDConfig}`` and heartbeat setting."""
+    """All experiments for every ``{period_label: PDConfig}`` and heartbeat setting
+    (``progress``: one ``tqdm.auto`` bar over the runs). A run stopped by a safety trip is a
+    result (its ``metrics["stop_reason"]``), logged at INFO."""
+    from tqdm.auto import tqdm
+
     out = {}
-    for (label, pd), beat, exp in itertools.product(gains.items(), beating, experiments):
+    runs = list(itertools.product(gains.items(), beating, experiments))
+    for (label, pd), beat, exp in tqdm(runs, desc="closed-loop suite", unit="run",
+                                       disable=not progress):
         res = run_experiment(estimator, exp, pd, beating=beat, quick=quick,
-                             manip_config=manip_config, seed=seed, progress=progress,
-                             safety=safety)
+                             manip_config=manip_config, seed=seed, safety=safety,
+                             trip_log_level=logging.INFO)  # stop_reason is in the metrics
         out[res.name] = res
         log.info("%s: RMS true %.4f N, est %.4f N (%s, %.1f s wall)", res.name,
                  res.metrics["rms_error_true_N"], res.metrics["rms_error_estimated_N"],
@@ -173,14 +184,18 @@ def run_suite(estimator, gains: dict, *, quick: bool = False, manip_config=None,
 
 
 def run_bench_suite(rig, estimator, gains: dict, *, quick: bool = False,
-                    experiments=EXPERIMENTS, seed: int = 0, progress: bool = False,
+                    experiments=EXPERIMENTS, seed: int = 0, progress: bool = True,
                     safety: SafetyConfig | None = None) -> dict:
     """The experiments on a given rig (e.g. the bench from ``open_rig(..., backend="hardware")``),
-    one after the other, without the heartbeat; names as :func:`run_suite`'s."""
+    one after the other, without the heartbeat; names as :func:`run_suite`'s (``progress``: one
+    ``tqdm.auto`` bar over the runs)."""
+    from tqdm.auto import tqdm
+
     out = {}
-    for (label, pd), exp in itertools.product(gains.items(), experiments):
+    runs = list(itertools.product(gains.items(), experiments))
+    for (label, pd), exp in tqdm(runs, desc="bench suite", unit="run", disable=not progress):
         res = run_experiment(estimator, exp, pd, quick=quick, rig=rig, seed=seed,
-                             progress=progress, safety=safety)
+                             safety=safety, trip_log_level=logging.INFO)
         out[res.name] = res
         log.info("%s on %s: RMS est %.4f N (%s)", res.name, getattr(rig, "backend", "?"),
                  res.metrics["rms_error_estimated_N"], res.stop_reason)
@@ -242,7 +257,8 @@ def _cost(kp: float, kd: float, period_s: float, *, quick: bool, seed: int, mani
         ref = make_reference(exp, quick=quick)
         rig = _open(manip_config, seed, render=False)
         res = run_loop(rig, TruthFrameEstimator(noise_std_N, seed), ref, pd,
-                       name=run_name(exp, period_s), seed=seed)
+                       name=run_name(exp, period_s), seed=seed,
+                       trip_log_level=logging.DEBUG)  # a trial hitting the ceiling: expected
         m = run_metrics(res, ref)
         terms[f"rms_{exp}_N"] = m["rms_error_true_N"]
         if exp == "step":
@@ -256,7 +272,7 @@ def _cost(kp: float, kd: float, period_s: float, *, quick: bool, seed: int, mani
 
 def tune_gains(period_s: float, *, quick: bool = False, seed: int = 0, manip_config=None,
                noise_std_N: float = 0.01, kp_grid=None, kd_grid=None, refine_evals: int = 20,
-               derivative_filter_s: float = 0.05) -> TuningResult:
+               derivative_filter_s: float = 0.05, progress: bool = True) -> TuningResult:
     """Grid + Nelder–Mead search of ``(Kp, Kd)`` minimising ``J`` (module notes) on the twin.
 
     Parameters
@@ -271,8 +287,14 @@ def tune_gains(period_s: float, *, quick: bool = False, seed: int = 0, manip_con
         PWM/N and PWM·s/N grids (default log-spaced 500…16000 and 0, 10…300).
     refine_evals : int
         Nelder–Mead evaluations after the grid (0: none).
+    progress : bool
+        ``tqdm.auto`` bar over the evaluations (widget in JupyterLab, one line in a log).
+
+    Trials that trip the safety stop (e.g. the force ceiling) are expected in a gain search:
+    they are penalised in ``J`` and logged at DEBUG with their cause, not as warnings.
     """
     from scipy.optimize import minimize
+    from tqdm.auto import tqdm
 
     if kp_grid is None:
         kp_grid = np.geomspace(1000, 8000, 3) if quick else np.geomspace(500, 16000, 6)
@@ -283,10 +305,14 @@ def tune_gains(period_s: float, *, quick: bool = False, seed: int = 0, manip_con
     kw = dict(quick=quick, seed=seed, manip_config=manip_config, noise_std_N=noise_std_N,
               derivative_filter_s=derivative_filter_s)
     table = []
-    for kp, kd in itertools.product(kp_grid, kd_grid):
+    grid = list(itertools.product(kp_grid, kd_grid))
+    bar = tqdm(total=len(grid) + max(refine_evals, 0), desc=f"tune {period_s * 1e3:.0f} ms",
+               unit="trial", disable=not progress)
+    for kp, kd in grid:
         row = _cost(float(kp), float(kd), period_s, **kw)
         row["stage"] = "grid"
         table.append(row)
+        bar.update(1)
     best = min(table, key=lambda r: r["cost"])
     if refine_evals > 0:
         def f(z):
@@ -294,6 +320,7 @@ def tune_gains(period_s: float, *, quick: bool = False, seed: int = 0, manip_con
             row = _cost(kp, kd, period_s, **kw)
             row["stage"] = "nelder-mead"
             table.append(row)
+            bar.update(1)
             return row["cost"]
 
         z0 = [math.log(best["kp_pwm_per_N"]), math.log(best["kd_pwm_s_per_N"] + 1.0)]
@@ -301,11 +328,29 @@ def tune_gains(period_s: float, *, quick: bool = False, seed: int = 0, manip_con
                  options={"maxfev": refine_evals, "xatol": 0.05, "fatol": 1e-4,
                           "initial_simplex": [z0, [z0[0] + 0.3, z0[1]], [z0[0], z0[1] + 0.7]]})
         best = min(table, key=lambda r: r["cost"])
+    bar.close()
     pd = PDConfig(best["kp_pwm_per_N"], best["kd_pwm_s_per_N"], period_s=period_s,
                   derivative_filter_s=derivative_filter_s)
     log.info("tuned %.0f ms: Kp=%.0f PWM/N, Kd=%.1f PWM s/N, J=%.4f N (%d evaluations)",
              period_s * 1e3, pd.kp_pwm_per_N, pd.kd_pwm_s_per_N, best["cost"], len(table))
     return TuningResult(pd, best["cost"], table, period_s, seed)
+
+
+def gain_explorer(estimator, gains: dict, *, manip_config=None, seed: int = 0,
+                  period_label: str = "100ms"):
+    """Notebook 06's panel (:func:`cflab.reporting.panels.gain_panel`): Kp, Kd, period and
+    reference → one quick closed-loop run on a fresh twin with ``estimator``, starting from the
+    tuned ``gains[period_label]``; its plots are tagged as twin results."""
+    from cflab.reporting.panels import gain_panel
+
+    def run(kp, kd, period_s, reference):
+        return run_experiment(estimator, reference, PDConfig(kp, kd, period_s=period_s),
+                              quick=True, manip_config=manip_config, seed=seed,
+                              trip_log_level=logging.INFO)  # the panel shows stop_reason
+
+    g = gains[period_label]
+    return gain_panel(run, kp=g.kp_pwm_per_N, kd=g.kd_pwm_s_per_N, periods=PERIODS_S,
+                      references=EXPERIMENTS, twin=True)
 
 
 # ------------------------------------------------------------------------------ plant limits

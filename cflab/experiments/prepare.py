@@ -24,7 +24,8 @@ from cflab.models.estimator import ForceEstimator
 from cflab.models.workflow import train_estimator
 from cflab.rigs import open_rig
 
-__all__ = ["ensure_dataset", "load_or_train_estimator", "run_data_dir", "QUICK_SUBDIR"]
+__all__ = ["ensure_dataset", "load_or_train_estimator", "run_data_dir", "run_figures_dir",
+           "QUICK_SUBDIR"]
 
 log = logging.getLogger(__name__)
 
@@ -43,10 +44,20 @@ def run_data_dir(data_dir: str | Path, quick: bool) -> str:
     return str(Path(data_dir) / QUICK_SUBDIR) if quick else str(data_dir)
 
 
+def run_figures_dir(figures_dir: str | Path, quick: bool) -> str:
+    """The figures folder of a notebook run: ``figures_dir``, or ``figures_dir/quick`` in quick
+    mode (its own REPORT.md fragments too), so a quick run never overwrites full results.
+
+    >>> run_figures_dir("../figures", quick=True)
+    '../figures/quick'
+    """
+    return run_data_dir(figures_dir, quick)
+
+
 def ensure_dataset(path: str | Path, n_samples: int = 2000, *, seed: int = 0,
                    backend: str = "twin", rig_file: str | Path | None = None,
                    travel_microsteps: int = FULL_TRAVEL_MICROSTEPS, cycles: int = 0,
-                   progress: bool = False, overwrite: bool = False):
+                   progress: bool = True, overwrite: bool = False):
     """Load the data set at ``path``, acquiring or completing it first when needed.
 
     The plan spreads ``travel_microsteps`` over ``n_samples`` (3 per sample for the thesis's
@@ -79,7 +90,7 @@ def ensure_dataset(path: str | Path, n_samples: int = 2000, *, seed: int = 0,
 
 def load_or_train_estimator(data_dir: str | Path = "data", name: str = "estimator_ch4", *,
                             quick: bool = False, seed: int = 0, epochs: int | None = None,
-                            progress: bool = False) -> ForceEstimator:
+                            progress: bool = True) -> ForceEstimator:
     """Return a :class:`cflab.models.estimator.ForceEstimator` (loaded or freshly trained).
 
     Parameters

@@ -7,7 +7,7 @@ import os
 
 def keras():
     """Import and return :mod:`keras` with TensorFlow's start-up noise silenced."""
-    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")  # see cflab/__init__.py
     os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
     os.environ.setdefault("KERAS_BACKEND", "tensorflow")
     import keras as _keras  # noqa: PLC0415

@@ -11,11 +11,12 @@ from __future__ import annotations
 import logging
 import os
 import re
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["NotebookRun", "list_notebooks", "run_notebook", "run_all"]
+__all__ = ["NotebookRun", "list_notebooks", "run_notebook", "run_all", "export_html"]
 
 log = logging.getLogger(__name__)
 
@@ -69,14 +70,23 @@ def run_notebook(source: str | Path, output: str | Path, parameters: dict | None
     env_backup = os.environ.get("MPLBACKEND")
     os.environ["MPLBACKEND"] = "Agg"  # headless
     t0 = time.perf_counter()
+    # The kernel talks to us over Unix-domain sockets in a private temporary folder (IPC
+    # transport): nothing listens on a network port, not even 127.0.0.1, and ipykernel has no
+    # reason to print its "Kernel is running over TCP without encryption" warning.
+    sockets = tempfile.TemporaryDirectory(prefix="cflab-kernel-")
     try:
+        from jupyter_client.manager import AsyncKernelManager
+
+        km = AsyncKernelManager(kernel_name="python3", transport="ipc",
+                                ip=str(Path(sockets.name) / "kernel"))
         log.info("executing %s -> %s with %s", source, output, parameters)
         papermill.execute_notebook(
-            str(source), str(output), parameters=parameters, kernel_name="python3",
+            str(source), str(output), parameters=parameters, kernel_name="python3", km=km,
             cwd=str(cwd or source.parent), progress_bar=False, execution_timeout=timeout_s,
             log_output=False,
         )
     finally:
+        sockets.cleanup()
         if env_backup is None:
             os.environ.pop("MPLBACKEND", None)
         else:
@@ -93,3 +103,21 @@ def run_all(folder: str | Path, out_dir: str | Path, parameters: dict | None = N
     for nb in list_notebooks(folder):
         runs.append(run_notebook(nb, Path(out_dir) / nb.name, parameters, **kwargs))
     return runs
+
+
+def export_html(executed: str | Path, out_dir: str | Path) -> Path:
+    """Publish an executed notebook as ``out_dir/<name>.html`` (nbconvert's lab template), so a
+    reader can browse its results, figures and tables without running anything.
+
+    Images are embedded; widget views show as their saved state or as plain text.
+    """
+    from nbconvert import HTMLExporter  # heavy; only when publishing
+
+    from cflab._io import atomic_write_text
+
+    executed = Path(executed)
+    body, _ = HTMLExporter(template_name="lab").from_filename(str(executed))
+    out = Path(out_dir) / f"{executed.stem}.html"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, body)
+    return out

@@ -117,6 +117,38 @@ class ReportSection:
             _Number(thesis_ref, quantity, str(ours), str(thesis_quoted), note, basis)
         )
 
+    def to_pandas(self, refs: str | tuple[str, ...] | None = None, *,
+                  quoted_only: bool = False):
+        """The recorded numbers as a table: ``thesis ref``, ``quantity``, ``ours``,
+        ``thesis (quoted)``, ``basis``, ``note`` — what a notebook displays after a result.
+
+        Parameters
+        ----------
+        refs : str or tuple of str, optional
+            Only rows whose thesis reference starts with one of these (e.g. ``"Fig 4.7"``).
+        quoted_only : bool
+            Only rows that stand beside a value quoted from the thesis.
+
+        >>> s = ReportSection("99_demo", "Demo")
+        >>> s.number("Fig 9.9", "MAE (N)", "0.0123", "0.012 (quoted)", basis="measured")
+        >>> s.number("—", "samples", 80)
+        >>> s.to_pandas(quoted_only=True)[["quantity", "ours", "thesis (quoted)"]]
+          quantity    ours thesis (quoted)
+        0  MAE (N)  0.0123           0.012
+        """
+        import pandas as pd
+
+        if isinstance(refs, str):
+            refs = (refs,)
+        rows = [n for n in self.numbers
+                if (refs is None or str(n.thesis_ref).startswith(refs))
+                and (not quoted_only or "(quoted" in n.thesis_quoted)]
+        return pd.DataFrame(
+            [{"thesis ref": n.thesis_ref, "quantity": n.quantity, "ours": n.ours,
+              "thesis (quoted)": n.thesis_quoted.replace(" (quoted)", ""), "basis": n.basis,
+              "note": n.note} for n in rows],
+            columns=["thesis ref", "quantity", "ours", "thesis (quoted)", "basis", "note"])
+
     def note(self, text: str) -> None:
         """A free-text remark (e.g. which thesis findings hold on our data)."""
         self.notes.append(text)
@@ -165,6 +197,10 @@ def write_report(figures_dir: str | Path = "figures") -> Path:
         "evidence) or **input** (a configuration value the run was given, not a result).",
         "",
     ]
+    pages = sorted((figures_dir / "notebooks").glob("*.html"))
+    if pages:
+        lines += ["Executed notebooks (HTML, browsable without running anything): "
+                  + ", ".join(f"[{p.stem}](notebooks/{p.name})" for p in pages) + ".", ""]
     if not frags:
         lines.append("_No notebook has recorded results yet._")
     for frag in frags:
@@ -176,6 +212,9 @@ def write_report(figures_dir: str | Path = "figures") -> Path:
             tags.append("QUICK MODE: reduced sizes, numbers not comparable")
         tag = f" ({'; '.join(tags)})" if tags else ""
         lines += [f"## {d['title']} — `{d['notebook']}.ipynb`{tag}", ""]
+        page = figures_dir / "notebooks" / f"{d['notebook']}.html"
+        if page.exists():
+            lines += [f"Executed notebook: [notebooks/{page.name}](notebooks/{page.name})", ""]
         if d["figures"]:
             lines += ["| thesis | ours | what |", "|---|---|---|"]
             lines += [

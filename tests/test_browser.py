@@ -1,0 +1,227 @@
+"""A real browser: JupyterLab on 127.0.0.1, driven headless through Debian's Chromium and
+chromedriver (selenium), runs notebooks 03 and 06 in quick mode as a user would (Run -> Run All
+Cells), and checks what the user sees: no error or stderr output, widget views rendered (no
+"Error displaying widget"), and a panel redrawing its figure after a slider is moved with the
+keyboard. Screenshots go to ``build/browser/``.
+
+The browser comes from ``make browser-deps`` (apt: chromium, chromium-driver), selenium from
+environment.txt. Without them the test skips saying what to install, except under ``CI=true``,
+where it fails.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+
+import pytest
+
+from .conftest import REPO
+
+SHOTS = REPO / "build" / "browser"
+NOTEBOOKS = ("03_feature_extraction", "06_force_control")
+
+
+def _require_browser():
+    missing = [name for name in ("chromium", "chromedriver") if shutil.which(name) is None]
+    try:
+        import selenium  # noqa: F401
+    except ImportError:
+        missing.append("selenium (pip, environment.txt)")
+    if missing:
+        msg = (f"browser test needs {', '.join(missing)}: run 'make browser-deps' (apt-get "
+               "install chromium chromium-driver) and 'make venv'")
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"{msg}; CI=true: a missing browser is an error", pytrace=False)
+        pytest.skip(msg)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    """JupyterLab on 127.0.0.1 (random port and token) serving quick-mode copies of 03 and 06."""
+    _require_browser()
+    import papermill
+
+    root = tmp_path_factory.mktemp("lab")
+    for name in NOTEBOOKS:  # the parameters a user would set, injected as papermill does
+        papermill.execute_notebook(
+            str(REPO / "notebooks" / f"{name}.ipynb"), str(root / f"{name}.ipynb"),
+            parameters={"QUICK": True, "DATA_DIR": str(root / "data"),
+                        "FIGURES_DIR": str(root / "figures")},
+            prepare_only=True, progress_bar=False, kernel_name="python3")
+    port, token = _free_port(), secrets.token_hex(16)
+    pythonpath = os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])
+    env = dict(os.environ, PYTHONPATH=pythonpath, JUPYTER_CONFIG_DIR=str(root / "cfg"),
+               JUPYTERLAB_WORKSPACES_DIR=str(root / "ws"))
+    env.pop("MPLBACKEND", None)  # the kernel's inline backend, as in a user's JupyterLab
+    log = open(root / "lab.log", "w")  # noqa: SIM115 - closed below
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jupyterlab", "--no-browser", "--allow-root",
+         "--ServerApp.ip=127.0.0.1", f"--ServerApp.port={port}", "--ServerApp.port_retries=0",
+         f"--IdentityProvider.token={token}", f"--ServerApp.root_dir={root}",
+         "--LabApp.news_url=None"], cwd=root, env=env, stdout=log, stderr=log)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(120):
+            try:
+                urllib.request.urlopen(f"{url}/api/status?token={token}", timeout=2)
+                break
+            except OSError:
+                if proc.poll() is not None:
+                    raise RuntimeError(f"JupyterLab exited: {(root / 'lab.log').read_text()}")
+                time.sleep(0.5)
+        else:
+            raise RuntimeError("JupyterLab did not answer within 60 s")
+        yield {"url": url, "token": token, "root": root}
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def driver(lab):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = shutil.which("chromium")
+    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--disable-gpu",
+                "--window-size=1400,1800"):
+        opts.add_argument(arg)
+    d = webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=opts)
+    d.set_page_load_timeout(60)
+    yield d
+    d.quit()
+
+
+def _wait(predicate, timeout_s: float, what: str, step_s: float = 0.5):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(step_s)
+    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+
+
+_IDLE = ("const k = document.querySelector('.jp-NotebookPanel:not(.lm-mod-hidden) "
+         ".jp-Notebook-ExecutionIndicator');"
+         "return !!k && k.getAttribute('data-status') === 'idle';")
+
+
+def _run_all(d, lab, name: str, timeout_s: float):
+    from selenium.webdriver.common.by import By
+
+    d.get(f"{lab['url']}/lab/tree/{name}.ipynb?token={lab['token']}")
+    _wait(lambda: d.find_elements(By.CSS_SELECTOR, ".jp-Notebook .jp-Cell"), 60,
+          f"{name} to open")
+    _wait(lambda: d.execute_script(_IDLE), 60, f"{name}'s kernel to be idle")
+    d.find_element(By.XPATH, "//li[contains(@class,'lm-MenuBar-item')]"
+                             "[.//div[normalize-space()='Run']]").click()
+    _wait(lambda: d.find_elements(By.XPATH, "//li[contains(@class,'lm-Menu-item')]"
+                                            "[.//div[normalize-space()='Run All Cells']]"),
+          10, "the Run menu")[0].click()
+    n_code = len(d.find_elements(By.CSS_SELECTOR, ".jp-Notebook .jp-CodeCell"))
+
+    def finished():
+        prompts = [e.text.strip() for e in d.find_elements(
+            By.CSS_SELECTOR, ".jp-Notebook .jp-CodeCell .jp-InputArea-prompt")]
+        done = [p for p in prompts if p.startswith("[") and p not in ("[ ]:", "[*]:")]
+        return len(done) == n_code and d.execute_script(_IDLE)
+
+    _wait(finished, timeout_s, f"{name} to finish (Run All)", step_s=1.0)
+
+
+def _problems(d) -> list[str]:
+    from selenium.webdriver.common.by import By
+
+    bad = []
+    for e in d.find_elements(By.CSS_SELECTOR, ".jp-OutputArea-output"):
+        mime = e.get_attribute("data-mime-type") or ""
+        if "stderr" in mime or "error" in mime:
+            bad.append(f"{mime}: {e.text[:300]}")
+    body = d.find_element(By.TAG_NAME, "body").text
+    for needle in ("Error displaying widget", "Traceback (most recent call last)"):
+        if needle in body:
+            bad.append(f"page shows {needle!r}")
+    return bad
+
+
+def _panel_image_src(panel) -> str:
+    from selenium.webdriver.common.by import By
+
+    imgs = panel.find_elements(By.CSS_SELECTOR, "img")
+    return (imgs[0].get_attribute("src") or "") if imgs else ""
+
+
+def _move_slider(d, panel, index: int, presses: int):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    handles = panel.find_elements(By.CSS_SELECTOR, ".noUi-handle")
+    assert len(handles) > index, f"panel has {len(handles)} slider handles"
+    h = handles[index]
+    d.execute_script("arguments[0].scrollIntoView({block: 'center'});", h)
+    h.click()
+    for _ in range(presses):
+        h.send_keys(Keys.ARROW_RIGHT)
+
+
+def _check_notebook(d, lab, name: str, slider: int, timeout_s: float) -> float:
+    from selenium.webdriver.common.by import By
+
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    _run_all(d, lab, name, timeout_s)
+    wall = time.monotonic() - t0
+    problems = _problems(d)
+    views = d.find_elements(By.CSS_SELECTOR, ".jp-OutputArea-output .jupyter-widgets")
+    panels = d.find_elements(By.CSS_SELECTOR, ".cflab-panel")
+    d.save_screenshot(str(SHOTS / f"{name}_after_run_all.png"))
+    assert not problems, f"{name}: {problems}"
+    assert panels, f"{name}: no cflab panel rendered ({len(views)} widget views)"
+    panel = panels[-1]
+    d.execute_script("arguments[0].scrollIntoView({block: 'start'});", panel)
+    src0 = _wait(lambda: _panel_image_src(panel), 30, f"{name}: the panel's first figure")
+    d.save_screenshot(str(SHOTS / f"{name}_panel.png"))
+    text0 = panel.find_element(By.CSS_SELECTOR, ".widget-html").text
+    _move_slider(d, panel, slider, 3)
+
+    def redrawn():
+        s = _panel_image_src(panel)
+        return s if s and s != src0 else None
+
+    src1 = _wait(redrawn, 90, f"{name}: the panel to redraw after the slider moved")
+    text1 = panel.find_element(By.CSS_SELECTOR, ".widget-html").text
+    d.execute_script("arguments[0].scrollIntoView({block: 'start'});", panel)
+    time.sleep(0.5)
+    d.save_screenshot(str(SHOTS / f"{name}_after_slider.png"))
+    assert not _problems(d), f"{name} after the slider: {_problems(d)}"
+    assert views, f"{name}: no widget view rendered"
+    assert src1 != src0 and text1 != text0, f"{name}: panel text did not change ({text0!r})"
+    return wall
+
+
+def test_notebooks_03_and_06_in_jupyterlab(lab, driver):
+    walls = {"03": _check_notebook(driver, lab, "03_feature_extraction", slider=2,
+                                   timeout_s=240),
+             "06": _check_notebook(driver, lab, "06_force_control", slider=0, timeout_s=420)}
+    print(f"Run All wall time in the browser (s): {walls}")
+    for name in NOTEBOOKS:
+        assert (SHOTS / f"{name}_after_slider.png").stat().st_size > 10_000
