@@ -63,8 +63,17 @@ def lab(tmp_path_factory):
             prepare_only=True, progress_bar=False, kernel_name="python3")
     port, token = _free_port(), secrets.token_hex(16)
     pythonpath = os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])
+    settings = root / "settings" / "@jupyterlab" / "notebook-extension"
+    settings.mkdir(parents=True)
+    # render every cell (JupyterLab 4 only renders the cells in view by default)
+    (settings / "tracker.jupyterlab-settings").write_text('{"windowingMode": "none"}')
+    news = root / "settings" / "@jupyterlab" / "apputils-extension"
+    news.mkdir(parents=True)  # no "get notified about Jupyter news?" toast over the screenshots
+    (news / "notification.jupyterlab-settings").write_text(
+        '{"fetchNews": "false", "checkForUpdates": false}')
     env = dict(os.environ, PYTHONPATH=pythonpath, JUPYTER_CONFIG_DIR=str(root / "cfg"),
-               JUPYTERLAB_WORKSPACES_DIR=str(root / "ws"))
+               JUPYTERLAB_WORKSPACES_DIR=str(root / "ws"),
+               JUPYTERLAB_SETTINGS_DIR=str(root / "settings"))
     env.pop("MPLBACKEND", None)  # the kernel's inline backend, as in a user's JupyterLab
     log = open(root / "lab.log", "w")  # noqa: SIM115 - closed below
     proc = subprocess.Popen(
@@ -120,9 +129,14 @@ def _wait(predicate, timeout_s: float, what: str, step_s: float = 0.5):
     raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
 
-_IDLE = ("const k = document.querySelector('.jp-NotebookPanel:not(.lm-mod-hidden) "
-         ".jp-Notebook-ExecutionIndicator');"
-         "return !!k && k.getAttribute('data-status') === 'idle';")
+def _kernels_idle(lab) -> bool:
+    """Every kernel of the server is idle (asked over the server's REST API)."""
+    import json
+
+    with urllib.request.urlopen(f"{lab['url']}/api/kernels?token={lab['token']}",
+                                timeout=5) as r:
+        kernels = json.loads(r.read())
+    return bool(kernels) and all(k["execution_state"] == "idle" for k in kernels)
 
 
 def _run_all(d, lab, name: str, timeout_s: float):
@@ -131,7 +145,7 @@ def _run_all(d, lab, name: str, timeout_s: float):
     d.get(f"{lab['url']}/lab/tree/{name}.ipynb?token={lab['token']}")
     _wait(lambda: d.find_elements(By.CSS_SELECTOR, ".jp-Notebook .jp-Cell"), 60,
           f"{name} to open")
-    _wait(lambda: d.execute_script(_IDLE), 60, f"{name}'s kernel to be idle")
+    _wait(lambda: _kernels_idle(lab), 90, f"{name}'s kernel to start and be idle")
     d.find_element(By.XPATH, "//li[contains(@class,'lm-MenuBar-item')]"
                              "[.//div[normalize-space()='Run']]").click()
     _wait(lambda: d.find_elements(By.XPATH, "//li[contains(@class,'lm-Menu-item')]"
@@ -143,7 +157,7 @@ def _run_all(d, lab, name: str, timeout_s: float):
         prompts = [e.text.strip() for e in d.find_elements(
             By.CSS_SELECTOR, ".jp-Notebook .jp-CodeCell .jp-InputArea-prompt")]
         done = [p for p in prompts if p.startswith("[") and p not in ("[ ]:", "[*]:")]
-        return len(done) == n_code and d.execute_script(_IDLE)
+        return len(done) == n_code and _kernels_idle(lab)
 
     _wait(finished, timeout_s, f"{name} to finish (Run All)", step_s=1.0)
 
@@ -166,7 +180,7 @@ def _problems(d) -> list[str]:
 def _panel_image_src(panel) -> str:
     from selenium.webdriver.common.by import By
 
-    imgs = panel.find_elements(By.CSS_SELECTOR, "img")
+    imgs = panel.find_elements(By.CSS_SELECTOR, "img.cflab-panel-figure")
     return (imgs[0].get_attribute("src") or "") if imgs else ""
 
 
@@ -200,7 +214,7 @@ def _check_notebook(d, lab, name: str, slider: int, timeout_s: float) -> float:
     d.execute_script("arguments[0].scrollIntoView({block: 'start'});", panel)
     src0 = _wait(lambda: _panel_image_src(panel), 30, f"{name}: the panel's first figure")
     d.save_screenshot(str(SHOTS / f"{name}_panel.png"))
-    text0 = panel.find_element(By.CSS_SELECTOR, ".widget-html").text
+    text0 = panel.find_element(By.CSS_SELECTOR, ".cflab-panel-text").text
     _move_slider(d, panel, slider, 3)
 
     def redrawn():
@@ -208,7 +222,7 @@ def _check_notebook(d, lab, name: str, slider: int, timeout_s: float) -> float:
         return s if s and s != src0 else None
 
     src1 = _wait(redrawn, 90, f"{name}: the panel to redraw after the slider moved")
-    text1 = panel.find_element(By.CSS_SELECTOR, ".widget-html").text
+    text1 = panel.find_element(By.CSS_SELECTOR, ".cflab-panel-text").text
     d.execute_script("arguments[0].scrollIntoView({block: 'start'});", panel)
     time.sleep(0.5)
     d.save_screenshot(str(SHOTS / f"{name}_after_slider.png"))

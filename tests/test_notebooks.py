@@ -36,6 +36,28 @@ def test_notebook_has_tagged_parameters_cell(nb):
     assert all(not c.get("outputs") for c in code), f"{nb.name} is committed with outputs"
 
 
+@pytest.mark.parametrize("nb", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_reads_as_a_chapter(nb):
+    """Markdown before every code cell after the parameters; a closing "What differs from the
+    thesis and why" cell; a displayed table of the recorded rows (ReportSection.to_pandas), and
+    quick mode from CFLAB_QUICK, verbosity from VERBOSE, not from logging.basicConfig."""
+    book = nbformat.read(nb, as_version=4)
+    cells = book.cells
+    for i, c in enumerate(cells):
+        if c.cell_type == "code" and "parameters" not in c.metadata.get("tags", []):
+            assert i and cells[i - 1].cell_type == "markdown", \
+                f"{nb.name}: code cell {i} ({c.source[:40]!r}) has no markdown before it"
+    assert any(c.cell_type == "markdown" and "What differs from the thesis and why" in c.source
+               for c in cells), f"{nb.name}: no closing 'What differs from the thesis' cell"
+    if not nb.name.startswith("00_"):
+        assert any(c.cell_type == "code" and c.source.strip()
+                   and ".to_pandas(" in c.source.strip().splitlines()[-1] for c in cells), \
+            f"{nb.name}: no displayed table of the recorded rows (section.to_pandas())"
+    params = next(c for c in cells if c.cell_type == "code").source
+    assert "QUICK = cflab.quick_from_env()" in params and "VERBOSE =" in params
+    assert not any("basicConfig" in c.source for c in cells if c.cell_type == "code")
+
+
 @pytest.mark.notebooks
 @pytest.mark.parametrize("nb", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs_in_quick_mode(nb, notebook_workspace):

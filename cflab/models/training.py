@@ -564,16 +564,20 @@ def _sweep_worker(args):
     key, config, X, y, split, y_true, epochs, seed, reading = args
     os.environ["TF_NUM_INTRAOP_THREADS"] = "1"
     os.environ["TF_NUM_INTEROP_THREADS"] = "1"
-    res = train_config(
-        config,
-        X,
-        y,
-        split,
-        y_true_N=y_true,
-        epochs=epochs,
-        random_state=seed,
-        dropout_reading=reading,
-    )
+    with warnings.catch_warnings():
+        # A worker's warnings would go to the terminal, not to the notebook that asked: the
+        # too-small training set is recorded in res.notes, which the table shows ("Notes").
+        warnings.simplefilter("ignore", SmallTrainingSetWarning)
+        res = train_config(
+            config,
+            X,
+            y,
+            split,
+            y_true_N=y_true,
+            epochs=epochs,
+            random_state=seed,
+            dropout_reading=reading,
+        )
     res.pipeline = None
     if config.method != "SVR":  # free the graphs: the worker trains many models in turn
         from ._keras import keras

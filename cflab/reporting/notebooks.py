@@ -41,6 +41,24 @@ def list_notebooks(folder: str | Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if _NUMBERED.match(p.name))
 
 
+def _logged_kernel_manager():
+    """An ``AsyncKernelManager`` whose kernel writes its stdout/stderr to ``log_path``."""
+    from jupyter_client.manager import AsyncKernelManager
+    from traitlets import Unicode
+
+    class CflabLoggedKernelManager(AsyncKernelManager):
+        log_path = Unicode("", config=True, help="file for the kernel's stdout and stderr")
+
+        async def _async_launch_kernel(self, kernel_cmd, **kw):
+            if self.log_path:
+                with open(self.log_path, "ab") as fh:  # the child keeps its own descriptor
+                    kw["stdout"] = kw["stderr"] = fh
+                    return await super()._async_launch_kernel(kernel_cmd, **kw)
+            return await super()._async_launch_kernel(kernel_cmd, **kw)
+
+    return CflabLoggedKernelManager
+
+
 def run_notebook(source: str | Path, output: str | Path, parameters: dict | None = None,
                  *, timeout_s: float = 1800.0, cwd: str | Path | None = None) -> NotebookRun:
     """Execute ``source`` headless into ``output`` with papermill.
@@ -75,13 +93,20 @@ def run_notebook(source: str | Path, output: str | Path, parameters: dict | None
     # reason to print its "Kernel is running over TCP without encryption" warning.
     sockets = tempfile.TemporaryDirectory(prefix="cflab-kernel-")
     try:
-        from jupyter_client.manager import AsyncKernelManager
+        from traitlets.config import Config
 
-        km = AsyncKernelManager(kernel_name="python3", transport="ipc",
-                                ip=str(Path(sockets.name) / "kernel"))
+        # Through the client's config, so that the client owns (and shuts down) its kernel.
+        # The kernel process's own stdout/stderr (native libraries, ipykernel's log, e.g. the
+        # "KeyboardInterrupt caught in kernel" jupyter_client's shutdown interrupt can cause)
+        # go to <output>.kernel.log beside the executed copy, not to the terminal.
+        kernel_log = output.with_name(output.stem + ".kernel.log")
+        config = Config({"KernelManager": {"transport": "ipc",
+                                           "ip": str(Path(sockets.name) / "kernel")},
+                         "CflabLoggedKernelManager": {"log_path": str(kernel_log)}})
         log.info("executing %s -> %s with %s", source, output, parameters)
         papermill.execute_notebook(
-            str(source), str(output), parameters=parameters, kernel_name="python3", km=km,
+            str(source), str(output), parameters=parameters, kernel_name="python3", config=config,
+            kernel_manager_class=_logged_kernel_manager(),
             cwd=str(cwd or source.parent), progress_bar=False, execution_timeout=timeout_s,
             log_output=False,
         )

@@ -88,6 +88,8 @@ class Panel:
         self.twin = twin
         self.image = w.Image(format="png", layout=w.Layout(max_width="100%"))
         self.text = w.HTML()
+        self.text.add_class("cflab-panel-text")
+        self.image.add_class("cflab-panel-figure")
         self.n_renders = 0
         rows = [w.HBox(list(self.controls.values())[i:i + columns])
                 for i in range(0, len(self.controls), columns)]
@@ -201,6 +203,7 @@ class AcquisitionPanel:
                                    + (" <i>(digital twin: simulated results)</i>" if twin
                                       else "")), self.text, self.image])
         self.widget = self._box
+        self._box.add_class("cflab-panel")
 
     def on_sample(self, index: int, frame: np.ndarray, values: dict) -> None:
         """The ``acquire`` hook: keep the sample, redraw every ``every`` samples and at the end."""
