@@ -34,8 +34,10 @@ __version__ = "0.1.0"
 
 _log = _logging.getLogger(__name__)
 _log.addHandler(_logging.NullHandler())
-# Quiet by default: only warnings and errors, unless asked (set_log_level, ``-v``, VERBOSE).
-_log.setLevel(_logging.WARNING)
+# Quiet by default: only warnings and errors, unless asked (set_log_level, ``-v``, VERBOSE)
+# or unless the application set the level of the "cflab" logger before importing cflab.
+if _log.level == _logging.NOTSET:
+    _log.setLevel(_logging.WARNING)
 _HANDLER: list = []
 
 

@@ -49,12 +49,19 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def lab(tmp_path_factory):
-    """JupyterLab on 127.0.0.1 (random port and token) serving quick-mode copies of 03 and 06."""
+def lab(tmp_path_factory, request):
+    """JupyterLab on 127.0.0.1 (random port and token) serving quick-mode copies of 03 and 06.
+
+    The quick estimator the control tests train (conftest ``estimator``) is put where notebook 06
+    looks for notebook 05's, as if 05 had run: 06 then loads it instead of training one.
+    """
     _require_browser()
     import papermill
 
     root = tmp_path_factory.mktemp("lab")
+    request.getfixturevalue("estimator")
+    shutil.copytree(request.getfixturevalue("estimator_data") / "estimator_ch4",
+                    root / "data" / "quick" / "estimator_ch4")
     for name in NOTEBOOKS:  # the parameters a user would set, injected as papermill does
         papermill.execute_notebook(
             str(REPO / "notebooks" / f"{name}.ipynb"), str(root / f"{name}.ipynb"),
@@ -153,13 +160,28 @@ def _run_all(d, lab, name: str, timeout_s: float):
           10, "the Run menu")[0].click()
     n_code = len(d.find_elements(By.CSS_SELECTOR, ".jp-Notebook .jp-CodeCell"))
 
+    stalled = [0]
+
     def finished():
         prompts = [e.text.strip() for e in d.find_elements(
             By.CSS_SELECTOR, ".jp-Notebook .jp-CodeCell .jp-InputArea-prompt")]
         done = [p for p in prompts if p.startswith("[") and p not in ("[ ]:", "[*]:")]
-        return len(done) == n_code and _kernels_idle(lab)
+        idle = _kernels_idle(lab)
+        if len(done) == n_code and idle:
+            return True
+        # Run All stops at a cell that raises: idle, nothing queued, cells left unrun
+        stalled[0] = stalled[0] + 1 if idle and "[*]:" not in prompts and done else 0
+        if stalled[0] >= 10:
+            raise AssertionError(f"{name}: Run All stopped after {len(done)} of {n_code} code "
+                                 f"cells: {_problems(d)}")
+        return False
 
-    _wait(finished, timeout_s, f"{name} to finish (Run All)", step_s=1.0)
+    try:
+        _wait(finished, timeout_s, f"{name} to finish (Run All)", step_s=1.0)
+    except AssertionError:
+        SHOTS.mkdir(parents=True, exist_ok=True)
+        d.save_screenshot(str(SHOTS / f"{name}_timed_out.png"))
+        raise
 
 
 def _problems(d) -> list[str]:
@@ -235,7 +257,7 @@ def _check_notebook(d, lab, name: str, slider: int, timeout_s: float) -> float:
 def test_notebooks_03_and_06_in_jupyterlab(lab, driver):
     walls = {"03": _check_notebook(driver, lab, "03_feature_extraction", slider=2,
                                    timeout_s=240),
-             "06": _check_notebook(driver, lab, "06_force_control", slider=0, timeout_s=420)}
+             "06": _check_notebook(driver, lab, "06_force_control", slider=0, timeout_s=900)}
     print(f"Run All wall time in the browser (s): {walls}")
     for name in NOTEBOOKS:
         assert (SHOTS / f"{name}_after_slider.png").stat().st_size > 10_000

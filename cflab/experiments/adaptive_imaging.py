@@ -214,6 +214,7 @@ def roll_run(
         safety=safety or SafetyConfig(),
         seed=seed,
         name=name or f"roll_{'tracked' if tracking else 'fixed'}",
+        trip_log_level=logging.INFO,  # a stop is this experiment's result (stop_reason)
     )
     return res, rig.twin
 
