@@ -596,12 +596,15 @@ def run_table_3_1_seeds(
     n_jobs: int = 2,
     readings=("keep", "drop"),
     fingerprint: str = "",
+    progress: bool = True,
 ) -> Table31Sweep:
     """Table 3.1 for every seed in ``seeds`` (seed ``s``: split ``make_split(n_samples, s)`` and
     initialisation ``random_state = s``), the dropout rows also under the other readings in
     ``readings``. All fits go to one ``joblib`` pool of ``n_jobs`` worker processes (heaviest
-    first); results do not depend on ``n_jobs``."""
+    first); results do not depend on ``n_jobs``. ``progress``: a ``tqdm.auto`` bar over the
+    fits as they finish."""
     from joblib import Parallel, delayed
+    from tqdm.auto import tqdm
 
     from cflab.models.splits import make_split
 
@@ -631,11 +634,17 @@ def run_table_3_1_seeds(
     jobs.sort(
         key=lambda j: -(sum(j[1].layers) + 200 * (j[1].batch_norm + j[1].dropout))
     )  # heavy first
+    bar = tqdm(total=len(jobs), desc="Table 3.1 fits", unit="fit", disable=not progress)
     if n_jobs <= 1:
-        out = [_sweep_worker(j) for j in jobs]
+        results = (_sweep_worker(j) for j in jobs)
     else:
-        out = Parallel(n_jobs=n_jobs, backend="loky")(delayed(_sweep_worker)(j) for j in jobs)
-    done = dict(out)
+        results = Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(
+            delayed(_sweep_worker)(j) for j in jobs)
+    done = {}
+    for key, res in results:
+        done[key] = res
+        bar.update(1)
+    bar.close()
     runs = {}
     for s in seeds:
         split = make_split(n_samples, s)
