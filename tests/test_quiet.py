@@ -91,13 +91,14 @@ def test_notebook_runner_keeps_the_terminal_quiet(tmp_path):
     nb.cells = [nbformat.v4.new_code_cell("QUICK = False", metadata={"tags": ["parameters"]}),
                 nbformat.v4.new_code_cell("import os, sys; print(os.getpid()); "
                                           "os.write(2, b'native stderr line\\n')")]
-    src = tmp_path / "tiny.ipynb"
+    src = tmp_path / "nb" / "tiny.ipynb"  # papermill runs the kernel in the notebook's folder
+    src.parent.mkdir()
     nbformat.write(nb, src)
+    # a relative output path, as `make reproduce` passes (papermill changes the directory)
     code = ("from cflab.reporting.notebooks import run_notebook; "
-            f"run_notebook({str(src)!r}, {str(tmp_path / 'out' / 'tiny.ipynb')!r}, "
-            "{'QUICK': True})")
+            f"run_notebook({str(src)!r}, 'out/tiny.ipynb', {{'QUICK': True}})")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=_env(),
-                       check=True, timeout=300)
+                       check=True, timeout=300, cwd=tmp_path)
     assert "TCP" not in r.stderr and "native stderr line" not in r.stderr, r.stderr
     assert "IPKernelApp" not in r.stderr, r.stderr
     kernel_log = tmp_path / "out" / "tiny.kernel.log"

@@ -99,7 +99,7 @@ def run_notebook(source: str | Path, output: str | Path, parameters: dict | None
         # The kernel process's own stdout/stderr (native libraries, ipykernel's log, e.g. the
         # "KeyboardInterrupt caught in kernel" jupyter_client's shutdown interrupt can cause)
         # go to <output>.kernel.log beside the executed copy, not to the terminal.
-        kernel_log = output.with_name(output.stem + ".kernel.log")
+        kernel_log = output.resolve().with_name(output.stem + ".kernel.log")  # papermill chdirs
         config = Config({"KernelManager": {"transport": "ipc",
                                            "ip": str(Path(sockets.name) / "kernel")},
                          "CflabLoggedKernelManager": {"log_path": str(kernel_log)}})
