@@ -25,6 +25,8 @@ import pytest
 from .conftest import REPO
 
 SHOTS = REPO / "build" / "browser"
+#: The notebook on show (other open notebooks stay in the page, hidden).
+ACTIVE = ".jp-NotebookPanel:not(.lm-mod-hidden) "
 NOTEBOOKS = ("03_feature_extraction", "06_force_control")
 
 
@@ -78,6 +80,11 @@ def lab(tmp_path_factory, request):
     news.mkdir(parents=True)  # no "get notified about Jupyter news?" toast over the screenshots
     (news / "notification.jupyterlab-settings").write_text(
         '{"fetchNews": "false", "checkForUpdates": false}')
+    (root / "cfg").mkdir()
+    # No websocket pings: on a loaded machine a late pong closes the kernel's websocket and the
+    # page loses the outputs of the cells then running.
+    (root / "cfg" / "jupyter_server_config.json").write_text(
+        '{"ServerApp": {"tornado_settings": {"websocket_ping_interval": 0}}}')
     env = dict(os.environ, PYTHONPATH=pythonpath, JUPYTER_CONFIG_DIR=str(root / "cfg"),
                JUPYTERLAB_WORKSPACES_DIR=str(root / "ws"),
                JUPYTERLAB_SETTINGS_DIR=str(root / "settings"))
@@ -136,41 +143,57 @@ def _wait(predicate, timeout_s: float, what: str, step_s: float = 0.5):
     raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
 
-def _kernels_idle(lab) -> bool:
-    """Every kernel of the server is idle (asked over the server's REST API)."""
+def _kernel_state(lab, name: str) -> str | None:
+    """The execution state of ``name``'s kernel (its session, over the REST API), or None."""
     import json
 
-    with urllib.request.urlopen(f"{lab['url']}/api/kernels?token={lab['token']}",
+    with urllib.request.urlopen(f"{lab['url']}/api/sessions?token={lab['token']}",
                                 timeout=5) as r:
-        kernels = json.loads(r.read())
-    return bool(kernels) and all(k["execution_state"] == "idle" for k in kernels)
+        sessions = json.loads(r.read())
+    for s in sessions:
+        if s.get("path", "").endswith(f"{name}.ipynb") and s.get("kernel"):
+            return s["kernel"].get("execution_state")
+    return None
 
 
 def _run_all(d, lab, name: str, timeout_s: float):
     from selenium.webdriver.common.by import By
 
-    d.get(f"{lab['url']}/lab/tree/{name}.ipynb?token={lab['token']}")
-    _wait(lambda: d.find_elements(By.CSS_SELECTOR, ".jp-Notebook .jp-Cell"), 60,
+    # a workspace of its own, reset: only this notebook is in the page
+    d.get(f"{lab['url']}/lab/workspaces/{name[:2]}/tree/{name}.ipynb?reset&token={lab['token']}")
+    _wait(lambda: d.find_elements(By.CSS_SELECTOR, ACTIVE + ".jp-Notebook .jp-Cell"), 60,
           f"{name} to open")
-    _wait(lambda: _kernels_idle(lab), 90, f"{name}'s kernel to start and be idle")
-    d.find_element(By.XPATH, "//li[contains(@class,'lm-MenuBar-item')]"
-                             "[.//div[normalize-space()='Run']]").click()
-    _wait(lambda: d.find_elements(By.XPATH, "//li[contains(@class,'lm-Menu-item')]"
-                                            "[.//div[normalize-space()='Run All Cells']]"),
-          10, "the Run menu")[0].click()
-    n_code = len(d.find_elements(By.CSS_SELECTOR, ".jp-Notebook .jp-CodeCell"))
+    _wait(lambda: _kernel_state(lab, name) == "idle", 120, f"{name}'s kernel to start")
+    n_code = len(d.find_elements(By.CSS_SELECTOR, ACTIVE + ".jp-Notebook .jp-CodeCell"))
+
+    def prompts():
+        return [e.text.strip() for e in d.find_elements(
+            By.CSS_SELECTOR, ACTIVE + ".jp-Notebook .jp-CodeCell .jp-InputArea-prompt")]
+
+    for attempt in range(2):  # a click the page was not ready for does nothing: once more
+        d.find_element(By.XPATH, "//li[contains(@class,'lm-MenuBar-item')]"
+                                 "[.//div[normalize-space()='Run']]").click()
+        _wait(lambda: d.find_elements(By.XPATH, "//li[contains(@class,'lm-Menu-item')]"
+                                                "[.//div[normalize-space()='Run All Cells']]"),
+              10, "the Run menu")[0].click()
+        try:
+            _wait(lambda: any(p != "[ ]:" for p in prompts() if p.startswith("[")), 30,
+                  f"{name}: Run All to start")
+            break
+        except AssertionError:
+            if attempt:
+                raise
 
     stalled = [0]
 
     def finished():
-        prompts = [e.text.strip() for e in d.find_elements(
-            By.CSS_SELECTOR, ".jp-Notebook .jp-CodeCell .jp-InputArea-prompt")]
-        done = [p for p in prompts if p.startswith("[") and p not in ("[ ]:", "[*]:")]
-        idle = _kernels_idle(lab)
+        shown = prompts()
+        done = [p for p in shown if p.startswith("[") and p not in ("[ ]:", "[*]:")]
+        idle = _kernel_state(lab, name) == "idle"
         if len(done) == n_code and idle:
             return True
         # Run All stops at a cell that raises: idle, nothing queued, cells left unrun
-        stalled[0] = stalled[0] + 1 if idle and "[*]:" not in prompts and done else 0
+        stalled[0] = stalled[0] + 1 if idle and "[*]:" not in shown and done else 0
         if stalled[0] >= 10:
             raise AssertionError(f"{name}: Run All stopped after {len(done)} of {n_code} code "
                                  f"cells: {_problems(d)}")
@@ -188,7 +211,7 @@ def _problems(d) -> list[str]:
     from selenium.webdriver.common.by import By
 
     bad = []
-    for e in d.find_elements(By.CSS_SELECTOR, ".jp-OutputArea-output"):
+    for e in d.find_elements(By.CSS_SELECTOR, ACTIVE + ".jp-OutputArea-output"):
         mime = e.get_attribute("data-mime-type") or ""
         if "stderr" in mime or "error" in mime:
             bad.append(f"{mime}: {e.text[:300]}")
@@ -227,8 +250,8 @@ def _check_notebook(d, lab, name: str, slider: int, timeout_s: float) -> float:
     _run_all(d, lab, name, timeout_s)
     wall = time.monotonic() - t0
     problems = _problems(d)
-    views = d.find_elements(By.CSS_SELECTOR, ".jp-OutputArea-output .jupyter-widgets")
-    panels = d.find_elements(By.CSS_SELECTOR, ".cflab-panel")
+    views = d.find_elements(By.CSS_SELECTOR, ACTIVE + ".jp-OutputArea-output .jupyter-widgets")
+    panels = d.find_elements(By.CSS_SELECTOR, ACTIVE + ".cflab-panel")
     d.save_screenshot(str(SHOTS / f"{name}_after_run_all.png"))
     assert not problems, f"{name}: {problems}"
     assert panels, f"{name}: no cflab panel rendered ({len(views)} widget views)"
