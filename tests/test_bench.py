@@ -197,15 +197,16 @@ def test_notebook_08_bring_up_runs_on_the_virtual_bench(tmp_path):
 
     from cflab.reporting.notebooks import run_notebook
 
+    # quick runs write into FIGURES_DIR/quick (run_figures_dir)
     run_notebook(REPO / "notebooks" / "08_bench_bring_up.ipynb", tmp_path / "o8.ipynb", {
         "QUICK": True, "DATA_DIR": str(tmp_path / "d"), "FIGURES_DIR": str(tmp_path / "f")})
-    frag = json.loads((tmp_path / "f" / "report" / "08_bench_bring_up.json").read_text())
+    frag = json.loads((tmp_path / "f" / "quick" / "report" / "08_bench_bring_up.json").read_text())
     assert frag["backend"] == "hardware" and frag["quick"] is True
     rows = {n["quantity"]: n["ours"] for n in frag["numbers"]}
     assert rows["firmware protocol version"] == "1" and rows["frame size (px)"] == "640x480"
     wd = next(n for n in frag["numbers"] if n["quantity"].startswith("watchdog: last host line"))
     assert 299.0 <= float(wd["ours"].split()[0]) <= 308.0, wd  # measured, emulated board at 300 ms
-    assert (tmp_path / "f" / "fig_08_camera_frame.png").exists()
+    assert (tmp_path / "f" / "quick" / "fig_08_camera_frame.png").exists()
 
 
 def test_notebook_06_control_runs_on_the_virtual_bench(estimator, estimator_data, tmp_path):
@@ -219,12 +220,12 @@ def test_notebook_06_control_runs_on_the_virtual_bench(estimator, estimator_data
     run_notebook(REPO / "notebooks" / "06_force_control.ipynb", tmp_path / "o6.ipynb", {
         "BACKEND": "hardware", "QUICK": True, "DATA_DIR": str(estimator_data),
         "FIGURES_DIR": str(tmp_path / "f")})
-    metrics = json.loads((tmp_path / "f" / "control_metrics.json").read_text())
+    metrics = json.loads((tmp_path / "f" / "quick" / "control_metrics.json").read_text())
     assert sorted(metrics) == ["levels_100ms", "sine_0p5hz_100ms", "sine_1hz_100ms", "step_100ms"]
     assert all(m["stop_reason"] == "completed" for m in metrics.values())
-    log = pd.read_csv(tmp_path / "f" / "control_step_100ms.csv")
+    log = pd.read_csv(tmp_path / "f" / "quick" / "control_step_100ms.csv")
     assert list(log.columns) == ["t_s", "f_desired_N", "f_estimated_N", "f_true_N", "pwm"]
     assert log["f_true_N"].isna().all() and log["f_estimated_N"].notna().any()
     assert log["pwm"].abs().max() <= 255
-    frag = json.loads((tmp_path / "f" / "report" / "06_force_control.json").read_text())
+    frag = json.loads((tmp_path / "f" / "quick" / "report" / "06_force_control.json").read_text())
     assert frag["backend"] == "hardware"
