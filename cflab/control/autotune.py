@@ -67,13 +67,14 @@ def trial_cost(rig, estimator, controller, *, quick: bool = False,
     out, penalty, mx = {}, 0.0, []
     for key, ref in refs.items():
         res = run_loop(rig, estimator, ref, controller, safety=safety, name=f"trial_{key}",
-                       seed=seed)
+                       seed=seed, trip_log_level=logging.DEBUG)  # a tripped trial: expected
         out[f"rms_{key}_est_N"] = _rms_est(res, ref)
         mx.append(_max_true(res))
         if res.stop_reason != "completed":
             penalty += 1.0
             out.setdefault("stop_reason", res.stop_reason)
-        b = run_loop(rig, estimator, back, controller, safety=safety, name="back_off", seed=seed)
+        b = run_loop(rig, estimator, back, controller, safety=safety, name="back_off", seed=seed,
+                     trip_log_level=logging.DEBUG)
         mx.append(_max_true(b))
     terms = [v for k, v in out.items() if k.startswith("rms_")]
     cost = float(sum(terms)) + penalty if all(math.isfinite(v) for v in terms) else 1.0 + penalty

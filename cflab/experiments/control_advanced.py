@@ -88,7 +88,8 @@ def run_advanced(estimator, run: str, controller: str, pd: PDConfig, model: Plan
 
         estimator = TruthFrameEstimator(0.005, seed)
     res = run_loop(rig, estimator, ref, ctrl, safety=safety, name=run, seed=seed,
-                   heartbeat=HEARTBEAT if beating else None, progress=progress)
+                   heartbeat=HEARTBEAT if beating else None, progress=progress,
+                   trip_log_level=logging.INFO)  # the stop is in the metrics (stop_reason)
     res.metrics = {"controller": controller, **run_metrics(res, ref)}
     return res
 
