@@ -12,7 +12,8 @@ MODULES = ["cflab", "cflab._validation", "cflab.config", "cflab.rigs", "cflab.da
            "cflab.acquisition", "cflab.vision.calibration", "cflab.models.estimator",
            "cflab.models.workflow", "cflab.control.pd", "cflab.control.loop",
            "cflab.control.controllers", "cflab.camera", "cflab.config.realism",
-           "cflab.sim.effects"]
+           "cflab.sim.effects", "cflab._io", "cflab.experiments.prepare",
+           "cflab.reporting.report"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -565,17 +565,21 @@ def _sweep_worker(args):
     engine = rest[0] if rest else "keras"
     os.environ["TF_NUM_INTRAOP_THREADS"] = "1"
     os.environ["TF_NUM_INTEROP_THREADS"] = "1"
-    res = train_config(
-        config,
-        X,
-        y,
-        split,
-        y_true_N=y_true,
-        epochs=epochs,
-        random_state=seed,
-        dropout_reading=reading,
-        engine=engine,
-    )
+    with warnings.catch_warnings():
+        # A worker's warnings would go to the terminal, not to the notebook that asked: the
+        # too-small training set is recorded in res.notes, which the table shows ("Notes").
+        warnings.simplefilter("ignore", SmallTrainingSetWarning)
+        res = train_config(
+            config,
+            X,
+            y,
+            split,
+            y_true_N=y_true,
+            epochs=epochs,
+            random_state=seed,
+            dropout_reading=reading,
+            engine=engine,
+        )
     res.pipeline = None
     if config.method != "SVR":  # free the graphs: the worker trains many models in turn
         from ._keras import keras
@@ -595,13 +599,16 @@ def run_table_3_1_seeds(
     readings=("keep", "drop"),
     fingerprint: str = "",
     engine: str = "keras",
+    progress: bool = True,
 ) -> Table31Sweep:
     """Table 3.1 for every seed in ``seeds`` (seed ``s``: split ``make_split(n_samples, s)`` and
     initialisation ``random_state = s``), the dropout rows also under the other readings in
     ``readings``. All fits go to one ``joblib`` pool of ``n_jobs`` worker processes (heaviest
     first); results do not depend on ``n_jobs``. ``engine``: ``"keras"`` (``fit``) or
-    ``"compiled"`` (the same procedure as a compiled epoch loop, 4–5× faster; notebook 12)."""
+    ``"compiled"`` (the same procedure as a compiled epoch loop, 4–5× faster; notebook 12).
+    ``progress``: a ``tqdm.auto`` bar over the fits as they finish."""
     from joblib import Parallel, delayed
+    from tqdm.auto import tqdm
 
     from cflab.models.splits import make_split
 
@@ -632,11 +639,17 @@ def run_table_3_1_seeds(
     jobs.sort(
         key=lambda j: -(sum(j[1].layers) + 200 * (j[1].batch_norm + j[1].dropout))
     )  # heavy first
+    bar = tqdm(total=len(jobs), desc="Table 3.1 fits", unit="fit", disable=not progress)
     if n_jobs <= 1:
-        out = [_sweep_worker(j) for j in jobs]
+        results = (_sweep_worker(j) for j in jobs)
     else:
-        out = Parallel(n_jobs=n_jobs, backend="loky")(delayed(_sweep_worker)(j) for j in jobs)
-    done = dict(out)
+        results = Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(
+            delayed(_sweep_worker)(j) for j in jobs)
+    done = {}
+    for key, res in results:
+        done[key] = res
+        bar.update(1)
+    bar.close()
     runs = {}
     for s in seeds:
         split = make_split(n_samples, s)

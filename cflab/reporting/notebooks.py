@@ -11,11 +11,12 @@ from __future__ import annotations
 import logging
 import os
 import re
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["NotebookRun", "list_notebooks", "run_notebook", "run_all"]
+__all__ = ["NotebookRun", "list_notebooks", "run_notebook", "run_all", "export_html"]
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +39,24 @@ def list_notebooks(folder: str | Path) -> list[Path]:
     if not folder.is_dir():
         raise FileNotFoundError(f"notebook folder {folder} does not exist")
     return sorted(p for p in folder.iterdir() if _NUMBERED.match(p.name))
+
+
+def _logged_kernel_manager():
+    """An ``AsyncKernelManager`` whose kernel writes its stdout/stderr to ``log_path``."""
+    from jupyter_client.manager import AsyncKernelManager
+    from traitlets import Unicode
+
+    class CflabLoggedKernelManager(AsyncKernelManager):
+        log_path = Unicode("", config=True, help="file for the kernel's stdout and stderr")
+
+        async def _async_launch_kernel(self, kernel_cmd, **kw):
+            if self.log_path:
+                with open(self.log_path, "ab") as fh:  # the child keeps its own descriptor
+                    kw["stdout"] = kw["stderr"] = fh
+                    return await super()._async_launch_kernel(kernel_cmd, **kw)
+            return await super()._async_launch_kernel(kernel_cmd, **kw)
+
+    return CflabLoggedKernelManager
 
 
 def run_notebook(source: str | Path, output: str | Path, parameters: dict | None = None,
@@ -69,14 +88,30 @@ def run_notebook(source: str | Path, output: str | Path, parameters: dict | None
     env_backup = os.environ.get("MPLBACKEND")
     os.environ["MPLBACKEND"] = "Agg"  # headless
     t0 = time.perf_counter()
+    # The kernel talks to us over Unix-domain sockets in a private temporary folder (IPC
+    # transport): nothing listens on a network port, not even 127.0.0.1, and ipykernel has no
+    # reason to print its "Kernel is running over TCP without encryption" warning.
+    sockets = tempfile.TemporaryDirectory(prefix="cflab-kernel-")
     try:
+        from traitlets.config import Config
+
+        # Through the client's config, so that the client owns (and shuts down) its kernel.
+        # The kernel process's own stdout/stderr (native libraries, ipykernel's log, e.g. the
+        # "KeyboardInterrupt caught in kernel" jupyter_client's shutdown interrupt can cause)
+        # go to <output>.kernel.log beside the executed copy, not to the terminal.
+        kernel_log = output.resolve().with_name(output.stem + ".kernel.log")  # papermill chdirs
+        config = Config({"KernelManager": {"transport": "ipc",
+                                           "ip": str(Path(sockets.name) / "kernel")},
+                         "CflabLoggedKernelManager": {"log_path": str(kernel_log)}})
         log.info("executing %s -> %s with %s", source, output, parameters)
         papermill.execute_notebook(
-            str(source), str(output), parameters=parameters, kernel_name="python3",
+            str(source), str(output), parameters=parameters, kernel_name="python3", config=config,
+            kernel_manager_class=_logged_kernel_manager(),
             cwd=str(cwd or source.parent), progress_bar=False, execution_timeout=timeout_s,
             log_output=False,
         )
     finally:
+        sockets.cleanup()
         if env_backup is None:
             os.environ.pop("MPLBACKEND", None)
         else:
@@ -93,3 +128,21 @@ def run_all(folder: str | Path, out_dir: str | Path, parameters: dict | None = N
     for nb in list_notebooks(folder):
         runs.append(run_notebook(nb, Path(out_dir) / nb.name, parameters, **kwargs))
     return runs
+
+
+def export_html(executed: str | Path, out_dir: str | Path) -> Path:
+    """Publish an executed notebook as ``out_dir/<name>.html`` (nbconvert's lab template), so a
+    reader can browse its results, figures and tables without running anything.
+
+    Images are embedded; widget views show as their saved state or as plain text.
+    """
+    from nbconvert import HTMLExporter  # heavy; only when publishing
+
+    from cflab._io import atomic_write_text
+
+    executed = Path(executed)
+    body, _ = HTMLExporter(template_name="lab").from_filename(str(executed))
+    out = Path(out_dir) / f"{executed.stem}.html"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, body)
+    return out
