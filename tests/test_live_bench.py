@@ -121,9 +121,11 @@ def test_fault_firmware_reset_longer_than_the_retry_window(estimator):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known gap: the protocol has no reset indicator, so a "
+@pytest.mark.xfail(strict=False, reason="known gap: the protocol has no reset indicator, so a "
                    "reset whose boot ends within the host's retry window (optiboot waits about "
-                   "1 s) is seen as a slow reply; the loop resumes control instead of stopping")
+                   "1 s) can be seen as a slow reply and the loop resumes control instead of "
+                   "stopping; whether a retry lands inside the boot depends on timing (a CI run "
+                   "caught it, others did not), so the gap is not strict")
 def test_fault_firmware_reset_mid_run(estimator):
     res = _fault_run(estimator, 1.5, lambda lb: lb.reset_firmware(1.0))
     assert res.metrics["board_after"]["resets"] == 1

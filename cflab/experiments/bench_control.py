@@ -88,7 +88,8 @@ def run_bench_run(estimator, experiment: str, pd, *, quick: bool = False, seed: 
                 fault(lb, rig)
             t_perf0 = time.perf_counter()
             res = run_experiment(estimator, experiment, pd, quick=quick, rig=timed, seed=seed,
-                                 safety=safety)
+                                 safety=safety,
+                                 trip_log_level=logging.INFO)  # stop_reason is in the metrics
             exposures = [(e, p) for _k, e, p in lb.published_since(t_perf0 - 1.0)]
             actuations = lb.applied_since(t_perf0 - 1.0)
             res.metrics.update(timing_stats(res, timed))
@@ -98,7 +99,8 @@ def run_bench_run(estimator, experiment: str, pd, *, quick: bool = False, seed: 
     res.metrics["backend"] = "hardware (live-twin virtual bench)"
     if twin or twin_result is not None:
         ref = twin_result or run_experiment(estimator, experiment, pd, quick=quick,
-                                            manip_config=manip, seed=seed, safety=safety)
+                                            manip_config=manip, seed=seed, safety=safety,
+                                            trip_log_level=logging.INFO)
         tw = ref.metrics["rms_error_true_N"]
         res.metrics["twin_rms_error_true_N"] = tw
         res.metrics["twin_rms_error_estimated_N"] = ref.metrics["rms_error_estimated_N"]

@@ -332,6 +332,7 @@ def test_watchdog_check_brackets_the_firmware_stop(sim_board):
                             first_silent_factor=4.0 / min(1.0, max(speed, 0.05)))
         sim_board.poll()
         rx = sim_board.lines(i, "RX")
+        tx = sim_board.lines(i, "TX")
         stops = [c for c, d in sim_board.duty_changes(i) if d == 0]
     finally:
         link.close()
@@ -342,7 +343,11 @@ def test_watchdog_check_brackets_the_firmware_stop(sim_board):
         if b" PWM 150 " in e.value:
             nxt = rx[k + 1]
             assert b" PING" in nxt.value, nxt.value
-            stop = [c for c in stops if e.cycle < c < nxt.cycle]
+            # the RX event is the line's last byte reaching the UART; the firmware may run its
+            # watchdog check once more before it parses the line, so a stop up to the PING's
+            # reply belongs to this trial (the host reads that reply's duty)
+            reply = next(t.cycle for t in tx if t.cycle > nxt.cycle)
+            stop = [c for c in stops if e.cycle < c < reply]
             board.append(((nxt.cycle - e.cycle) / CYCLES_PER_MS,
                           (stop[0] - e.cycle) / CYCLES_PER_MS if stop else None))
     board = board[1:]  # the first PWM/PING pair reads the running duty back, it is no trial
@@ -511,7 +516,11 @@ def test_failed_motor_command_stops_the_motor(sim_board, monkeypatch):
         wall, _ = _duty_zero_within(sim_board, i, t_exc)
         assert wall <= 0.3 and link.motor.pwm == 0
 
-        # the port closes under a running motor: the watchdog stops it
+        # the port closes under a running motor: the watchdog stops it. A fresh link: if the
+        # keep-alive also went unanswered in the lost-reply window above, the old link is void
+        # by design (LinkInconsistentError until reopened)
+        link.close()
+        link = _link(sim_board, timeout_s=0.2, retries=1)
         link.motor.set_pwm(120)
         assert sim_board.duty() == 120
         i = sim_board.poll()
