@@ -284,7 +284,9 @@ def run_loop(rig, estimator, reference: Reference,
         vision, refused frame, lost link) and of the "stopped by" line. A trip is the safety
         system working, not a software error: WARNING by default; a gain search, where a
         trial hitting the ceiling is an expected outcome, passes ``logging.DEBUG``. Faults of
-        the stop itself (the motor cannot be stopped or retracted) stay at ERROR.
+        the stop itself (the motor cannot be stopped or retracted) stay at ERROR. A tick more
+        than one period late is logged at this level too (a suite that records the loop's
+        period statistics in its metrics passes ``logging.INFO``).
 
     Returns
     -------
@@ -347,7 +349,7 @@ def run_loop(rig, estimator, reference: Reference,
             if wait > 0:
                 clock.sleep(wait)
             elif i and wait < -T:
-                log.warning("%s: tick %d is %.1f ms late", name, i, -wait * 1e3)
+                _trip("%s: tick %d is %.1f ms late", name, i, -wait * 1e3)
             t_rel = clock.now_s() - t0
             f_des = reference(t_rel)
             if safety.max_reference_N is not None:
