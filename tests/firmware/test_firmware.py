@@ -354,9 +354,16 @@ def test_watchdog_check_brackets_the_firmware_stop(sim_board):
     assert [t for _, t in wd["trials"]] == [b[1] is not None for b in board], (wd["trials"], board)
     trips = [b[1] for b in board if b[1] is not None]
     assert trips and all(300.0 <= t <= 302.0 for t in trips), trips
+    # the bracket in the board's time base: silences (PWM line to PING line, as the UART saw
+    # them) that did not trip, below those that did, around the firmware's 300 ms watchdog. A
+    # line is parsed a loop latency after its last byte arrives (the trips, timed from the
+    # PWM line's arrival, show it: trip - 300 ms), so near the boundary a silence can differ
+    # from the firmware's by up to that latency either way
     lo = max(s for s, t in board if t is None)
     hi = min(s for s, t in board if t is not None)
-    assert lo < min(trips) <= hi, (lo, trips, hi)
+    latency_ms = max(trips) - 300.0
+    assert lo < hi, (lo, hi)
+    assert lo < 300.0 + latency_ms and hi > 300.0 - latency_ms, (lo, hi, latency_ms, trips)
 
 
 def test_watchdog_stops_motor_after_host_process_is_killed(sim_board, tmp_path):
