@@ -10,7 +10,7 @@ import os
 
 import pytest
 
-from .simboard import (  # noqa: F401
+from cflab.hardware.emulators.simavr_board import (  # noqa: F401
     APT_LINE,
     F_CPU_HZ,
     PORTB,

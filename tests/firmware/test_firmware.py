@@ -17,11 +17,11 @@ import serial
 from cflab.config import SerialPortConfig
 from cflab.devices import TravelLimitError
 from cflab.hardware import uno_protocol as P
+from cflab.hardware.emulators.simavr_board import F_CPU_HZ, PORTB, PORTD, SimBoard
 from cflab.hardware.serial_link import DeviceErrorCode, DeviceTravelLimitError, SerialLink
 from cflab.hardware.uno_protocol import ErrorCode
 
 from .fuzzcases import ModelState, make_case
-from .simboard import F_CPU_HZ, PORTB, PORTD, SimBoard
 
 pytestmark = pytest.mark.firmware
 
