@@ -17,7 +17,6 @@ metrics) and ``bench_control_<run>.csv`` (columns ``t_s,f_desired_N,f_estimated_
 from __future__ import annotations
 
 import itertools
-import json
 import logging
 import math
 import time
@@ -28,7 +27,7 @@ import numpy as np
 from cflab.config.control_twins import ManipulatorConfig
 from cflab.control.loop import SafetyConfig
 from cflab.control.timing import TimedRig, latency_stats, timing_stats
-from cflab.experiments.force_control import EXPERIMENTS, run_experiment, run_name
+from cflab.experiments.force_control import EXPERIMENTS, run_experiment, run_name, write_metrics
 from cflab.rigs import open_rig
 
 __all__ = ["warm_up", "soak", "run_bench_run", "run_bench_control", "write_bench_metrics",
@@ -135,28 +134,9 @@ def run_bench_control(estimator, gains: dict, *, quick: bool = False, seed: int 
     return out
 
 
-def _clean(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if hasattr(v, "item"):
-        return _clean(v.item())
-    return v
-
-
 def write_bench_metrics(results: dict, figures_dir: str | Path) -> Path:
     """``bench_control_metrics.json`` and ``bench_control_<run>.csv`` per run."""
-    figures_dir = Path(figures_dir)
-    figures_dir.mkdir(parents=True, exist_ok=True)
-    for r in results.values():
-        r.to_pandas().to_csv(figures_dir / f"bench_control_{r.name}.csv", index=False,
-                             float_format="%.6g")
-    path = figures_dir / "bench_control_metrics.json"
-    data = {n: _clean(dict(r.metrics)) for n, r in results.items()}
-    path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-    log.info("wrote %s (%d runs)", path, len(data))
-    return path
+    return write_metrics(results, figures_dir, prefix="bench_control")
 
 
 def bench_summary(results: dict) -> dict:

@@ -33,7 +33,7 @@ from cflab.control.controllers import (
 from cflab.control.identification import identify_plant
 from cflab.control.loop import COLUMNS, ControlResult, SafetyConfig, run_loop
 from cflab.control.pd import PDConfig
-from cflab.experiments.force_control import HEARTBEAT, make_reference, run_metrics
+from cflab.experiments.force_control import HEARTBEAT, _json_clean, make_reference, run_metrics
 from cflab.rigs import open_manipulator_rig
 
 __all__ = ["RUNS", "identify_on_twin", "run_advanced", "run_suite", "write_advanced_metrics",
@@ -111,16 +111,6 @@ def run_suite(estimator, controllers: dict, gains: dict, models: dict, *, quick:
     return out
 
 
-def _clean(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    return v
-
-
 def write_advanced_metrics(results: dict, figures_dir: str | Path, *, autotune: dict | None = None,
                            hybrid: dict | None = None, extra: dict | None = None) -> Path:
     """``control_advanced_metrics.json`` and ``control_advanced_<run>.csv`` per run."""
@@ -129,13 +119,13 @@ def write_advanced_metrics(results: dict, figures_dir: str | Path, *, autotune: 
     for name, r in results.items():
         r.to_pandas()[list(COLUMNS)].to_csv(figures_dir / f"control_advanced_{name}.csv",
                                             index=False, float_format="%.6g")
-    data = {n: _clean(r.metrics) for n, r in results.items()}
+    data = {n: _json_clean(r.metrics) for n, r in results.items()}
     if autotune is not None:
-        data["autotune"] = _clean(autotune)
+        data["autotune"] = _json_clean(autotune)
     if hybrid is not None:
-        data["hybrid"] = _clean(hybrid)
+        data["hybrid"] = _json_clean(hybrid)
     if extra:
-        data.update(_clean(extra))
+        data.update(_json_clean(extra))
     path = figures_dir / "control_advanced_metrics.json"
     path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     log.info("wrote %s (%d runs)", path, len(results))
@@ -231,7 +221,6 @@ def contact_point_on_twin(roll_rad: float, knob_rad: float, *, seed: int = 0,
     """The target: where the tip (centreline end) first touches the surface for this roll and
     knob, found by probing an unrendered 3D twin quasi-statically (world frame, m) — the
     surface position the experimenter knows beforehand (e.g. from pre-operative imaging)."""
-    import math
 
     cfg = dataclasses.replace(ManipulatorConfig(), render=False)
     rig = open_manipulator_rig(cfg, three_d=True, seed=seed, tracking=False, knob_rad=knob_rad)
@@ -260,7 +249,6 @@ def hybrid_on_twin(estimator, inner, *, roll_rad: float = 0.3, knob_rad: float =
     1 s after the switch — the 0.2 N step's settling — to the end), ``max_true_N``,
     ``contact_overshoot_N`` (max true |F| after the switch − ``force_N``).
     """
-    import math
 
     from cflab.control.hybrid import HybridController, PrebentKinematics
     from cflab.control.identification import motor_spec_of

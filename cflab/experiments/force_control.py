@@ -202,19 +202,29 @@ def run_bench_suite(rig, estimator, gains: dict, *, quick: bool = False,
     return out
 
 
-def write_metrics(results: dict, figures_dir: str | Path) -> Path:
-    """``control_metrics.json`` (one object per run) and ``control_<run>.csv`` per run."""
+def _json_clean(v):
+    """A metrics value as JSON: non-finite floats as null, numpy scalars as Python, nested."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _json_clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_clean(x) for x in v]
+    if hasattr(v, "item"):
+        return _json_clean(v.item())
+    return v
+
+
+def write_metrics(results: dict, figures_dir: str | Path, *, prefix: str = "control") -> Path:
+    """``<prefix>_metrics.json`` (one object per run) and ``<prefix>_<run>.csv`` per run
+    (``control`` here; the virtual bench's runs use ``bench_control``)."""
     figures_dir = Path(figures_dir)
     figures_dir.mkdir(parents=True, exist_ok=True)
     for r in results.values():
-        r.to_pandas().to_csv(figures_dir / f"control_{r.name}.csv", index=False,
+        r.to_pandas().to_csv(figures_dir / f"{prefix}_{r.name}.csv", index=False,
                              float_format="%.6g")
-    path = figures_dir / "control_metrics.json"
-
-    def clean(v):
-        return None if isinstance(v, float) and not math.isfinite(v) else v
-
-    data = {n: {k: clean(v) for k, v in r.metrics.items()} for n, r in results.items()}
+    path = figures_dir / f"{prefix}_metrics.json"
+    data = {n: _json_clean(dict(r.metrics)) for n, r in results.items()}
     path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     log.info("wrote %s (%d runs)", path, len(data))
     return path
