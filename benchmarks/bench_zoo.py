@@ -45,35 +45,41 @@ def run() -> list[Result]:
                              lambda: inv.fit(*next(k)), n=200, warmup=5,
                              remark="target <= 2 ms")))
 
-    # image -> force for every method, on small twin fits (latency only)
+    # image -> force for every method, fitted as notebook 09's table fits them: the 2000-sample
+    # twin set, the same split, the full 1280-frame training split (elastica: zero training).
+    # Training size sets the cost of some predictions (SVR support vectors, the kernel ridge
+    # correction's training points); the networks' epochs do not, so they train 3 epochs here.
     import shutil
     import tempfile
     from pathlib import Path
 
-    from cflab.acquisition import AcquisitionPlan, acquire
-    from cflab.models.zoo import METHODS, Frames, make_estimator
-    from cflab.rigs import open_rig
+    from cflab.exceptions import DatasetError
+    from cflab.experiments import estimator_zoo as zoo
+    from cflab.experiments.prepare import ensure_dataset
+    from cflab.models.zoo import METHODS, make_estimator
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_zoo_"))
     try:
-        with open_rig(seed=0) as rig:
-            ds = acquire(rig, tmp / "set", AcquisitionPlan(n_samples=60,
-                                                           microsteps_per_sample=100),
-                         progress=False)
-        from cflab.dataset import load_dataset
-
-        ds = load_dataset(tmp / "set")
-        fr = Frames.from_dataset(ds, n_jobs=1)
-        img = ds.read_image(40)
+        try:  # notebook 09's own set when `make reproduce` made it, else the same one afresh
+            ds = ensure_dataset("data/uniplanar", 2000, seed=0, progress=False)
+        except DatasetError:
+            ds = ensure_dataset(tmp / "uniplanar", 2000, seed=0, progress=False)
+        fr = zoo.load_frames(ds, tmp / "processed", n_jobs=2)
+        order, val, test = zoo.zoo_split(len(ds), 0)
+        geo = zoo.load_geometry(ds.path)
+        imgs = [ds.read_image(int(i)) for i in test[:10]]
+        y = ds.forces_N
         for m in METHODS:
             kw = {"epochs": 3} if m in ("ann", "cnn") else {}
-            est = make_estimator(m, geometry=ds.path, **kw)
-            est.fit(fr.subset(np.arange(50)), ds.forces_N[:50])
-            est.predict_one(img)
+            est = make_estimator(m, geometry=geo, seed=0, **kw)
+            tr = order[:0] if m == "elastica" else order
+            est.fit(fr.subset(tr), y[tr], val=(fr.subset(val), y[val]))
+            est.predict_one(imgs[0])
+            it = iter(imgs * 1000)
             out.append(ratio(measure(f"zoo: {m} image -> force (predict_one)",
-                                     lambda e=est: e.predict_one(img), n=100, warmup=3,
-                                     remark="target <= 10 ms" if m == "cnn"
-                                     else "target <= 2 ms")))
+                                     lambda e=est: e.predict_one(next(it)), n=100, warmup=3,
+                                     remark=("target <= 10 ms" if m == "cnn" else "target <= 2 ms")
+                                     + f"; fitted on {len(tr)} frames")))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return out

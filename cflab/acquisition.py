@@ -129,6 +129,13 @@ class AcquisitionResult:
         return load_dataset(self.path).table
 
 
+def _grab_after_move(camera):
+    """A frame from after the move: a live camera driver's ``grab_new`` (the first frame that
+    arrives after the call) where it has one, else ``grab`` (the twin renders the state at the
+    grab; files and folders serve their next image)."""
+    return getattr(camera, "grab_new", camera.grab)()
+
+
 def iter_samples(rig: Rig, plan: AcquisitionPlan, start: int = 0):
     """The protocol's loop (Fig 2.3) from sample ``start``: move (blocks until acknowledged),
     settle, grab a frame (and the second view's, on a two-view rig: ``rig.extras["camera_2"]``,
@@ -141,8 +148,8 @@ def iter_samples(rig: Rig, plan: AcquisitionPlan, start: int = 0):
         rig.stage.move_steps(int(deltas[i]))  # blocks until acknowledged
         if plan.settle_s:
             rig.clock.sleep(plan.settle_s)
-        frame = rig.camera.grab()
-        views = {"image_2": camera_2.grab()} if camera_2 is not None else {}
+        frame = _grab_after_move(rig.camera)
+        views = {"image_2": _grab_after_move(camera_2)} if camera_2 is not None else {}
         f = rig.sensor.read()
         values = {**views, "fx_N": f.fx_N, "fy_N": f.fy_N, "fz_N": f.fz_N,
                   "stage_m": rig.stage.position_steps * rig.stage.step_m,

@@ -135,8 +135,9 @@ class _FakeLiveCapture:
 
 
 def test_live_source_serves_the_latest_frame_never_a_stale_one(monkeypatch):
+    """With a wait for a new frame (``new_frame_wait_s``), never the same frame twice."""
     monkeypatch.setattr(hwcam.cv2, "VideoCapture", _FakeLiveCapture)
-    cam = OpenCVCamera(0)
+    cam = OpenCVCamera(0, new_frame_wait_s=1.0)
     assert cam.latest
     a = int(cam.grab()[0, 0])
     time.sleep(0.1)  # ~20 frames arrive meanwhile; a buffered driver would return the next one
@@ -144,8 +145,88 @@ def test_live_source_serves_the_latest_frame_never_a_stale_one(monkeypatch):
     assert b - a >= 10
     c = int(cam.grab()[0, 0])
     assert c > b  # never the same frame twice
+    assert not cam.last_frame_repeated
     cam.close()
     assert not cam._thread.is_alive()
+
+
+class _StallingLiveCapture(_FakeLiveCapture):
+    """Numbered frames every 50 ms until ``stall_after`` frames, then reads that never return
+    a frame (a hung stream: the connection stays open)."""
+
+    stall_after = 10**9
+
+    def read(self):
+        if self.k >= self.stall_after:
+            time.sleep(0.05)
+            return False, None
+        time.sleep(0.05)
+        self.k += 1
+        img = np.zeros((480, 640), np.uint8)
+        img[0, 0] = self.k % 256
+        return True, img
+
+
+def test_live_source_by_default_never_waits_and_flags_a_repeat(monkeypatch):
+    """The default (``new_frame_wait_s = 0``): the newest frame at once — a control tick is not
+    delayed by the camera; without a newer one, the same frame again, flagged as a repeat, with
+    its true age."""
+    monkeypatch.setattr(hwcam.cv2, "VideoCapture", _StallingLiveCapture)
+    cam = OpenCVCamera(0)
+    try:
+        time.sleep(0.06)
+        cam.grab()  # the newest; a fresh one arrives only every 50 ms
+        t0 = time.perf_counter()
+        a = cam.grab()
+        b = cam.grab()
+        waited = time.perf_counter() - t0
+        assert waited < 0.02  # two grabs within one frame period: no wait for a new frame
+        assert b is a and cam.last_frame_repeated
+        time.sleep(0.12)  # two new frames meanwhile: the newest, not the next
+        c = cam.grab()
+        assert not cam.last_frame_repeated and int(c[0, 0]) >= int(a[0, 0]) + 2
+        assert 0.0 <= cam.last_frame_age_s < 0.06
+    finally:
+        cam.close()
+
+
+def test_grab_new_waits_for_a_frame_from_after_the_call(monkeypatch):
+    """Acquisition's grab after a move: a frame that arrived after the call, never a repeat."""
+    monkeypatch.setattr(hwcam.cv2, "VideoCapture", _StallingLiveCapture)
+    cam = OpenCVCamera(0)
+    try:
+        a = cam.grab()
+        t0 = time.perf_counter()
+        b = cam.grab_new()
+        waited = time.perf_counter() - t0
+        assert int(b[0, 0]) > int(a[0, 0]) and not cam.last_frame_repeated
+        assert cam.last_frame_age_s <= waited  # it arrived during the call
+    finally:
+        cam.close()
+
+
+def test_live_source_stalled_stream_is_an_error(monkeypatch):
+    monkeypatch.setattr(_StallingLiveCapture, "stall_after", 3)
+    monkeypatch.setattr(hwcam.cv2, "VideoCapture", _StallingLiveCapture)
+    cam = OpenCVCamera(0, stale_after_s=0.2)
+    try:
+        time.sleep(0.15)  # the three frames arrive, then nothing
+        cam.grab()
+        time.sleep(0.3)
+        with pytest.raises(CameraError, match=r"no new frame for \d+ ms.*stale_after_s = 0.2 s.*"
+                                              r"stalled"):
+            cam.grab()
+    finally:
+        cam.close()
+
+
+def test_camera_config_live_options_are_checked():
+    from cflab.config import CameraDeviceConfig
+
+    with pytest.raises(ValueError, match="new_frame_wait_s"):
+        CameraDeviceConfig(new_frame_wait_s=-1.0)
+    with pytest.raises(ValueError, match="stale_after_s"):
+        CameraDeviceConfig(stale_after_s=0.0)
 
 
 def test_camera_config_with_a_bad_calibration_file_names_it(tmp_path, video):

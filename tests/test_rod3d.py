@@ -124,6 +124,12 @@ def test_matches_pyelastica_within_one_percent_of_L():
         assert case["tip_error_over_L"] <= 0.01, case
         # the peer really moved: its tip is far from the unloaded one
         assert np.linalg.norm(np.subtract(case["pyelastica_tip_m"], [L, 0, 0])) > 0.2 * L
+        # The extrapolation is sound only if the peer converges at first order *to this rod*:
+        # its error against the rod must halve when the elements double. A rod differing from
+        # the peer's limit by d breaks that (errors a+d at 2n, 2a+d at n: ratio 1.69 for
+        # a = 2.2 % L, d = 1 % L), so the raw runs confirm the ≤ 1 % L without the extrapolation.
+        e16, e32 = (case["tip_error_over_L_by_elements"][k] for k in ("16", "32"))
+        assert 1.85 <= e16 / e32 <= 2.15, case
     assert out["max_tip_error_vs_pyelastica_over_L"] <= 0.01
     assert out["max_tip_error_vs_planar_over_L"] <= 1e-6
     assert out["pyelastica_settings"]["max_speed_at_end_m_per_s"] < 1e-2  # settled

@@ -250,6 +250,13 @@ class CameraDeviceConfig(Validated):
         Files and folders: start again at the end instead of raising.
     open_timeout_s : float
         How long to wait for the first frame, in seconds.
+    new_frame_wait_s : float
+        Live sources: how long ``grab()`` waits for a frame newer than the one it returned
+        last before returning that one again (a repeat, which the control loop's frozen-frame
+        check counts). 0 (default): never wait, so a control tick is not delayed by the camera.
+    stale_after_s : float
+        Live sources: ``grab()`` raises when the newest frame is older than this (a stalled
+        stream), seconds.
     """
 
     _prefix = "hardware.camera"
@@ -264,6 +271,8 @@ class CameraDeviceConfig(Validated):
         "grey": Flag(),
         "loop": Flag(),
         "open_timeout_s": Real(0.0, 3600.0, lo_open=True),
+        "new_frame_wait_s": Real(0.0, 60.0),
+        "stale_after_s": Real(0.0, 3600.0, lo_open=True),
     }
 
     index: int = 0
@@ -276,6 +285,8 @@ class CameraDeviceConfig(Validated):
     grey: bool = True
     loop: bool = False
     open_timeout_s: float = 3.0
+    new_frame_wait_s: float = 0.0
+    stale_after_s: float = 0.5
 
 
 XL430_TICKS_PER_REV = 4096

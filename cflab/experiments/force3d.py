@@ -75,8 +75,9 @@ class Force3DResult:
     ``rows``: dicts with ``look``, ``method``, ``mae_N`` (vs the sensor's labels, fx/fy/fz/
     mean), ``mae_true_N`` (vs the twin's true force), ``rmse_N``, ``r2``, ``n_train``,
     ``n_test``, ``n_failed`` (test pairs without an estimate), ``latency_ms_per_frame``
-    (median ``predict_one`` over ``n_latency`` pairs, in this process: ``make bench`` measures
-    it on a quiet machine), ``n_params``, ``fit_s``.
+    (median ``predict_one`` over ``n_latency`` test pairs, each estimator reloaded from its
+    saved folder and timed alone after the training; ``make bench`` measures it too),
+    ``n_params``, ``fit_s``.
     """
 
     rows: list = field(default_factory=list)
@@ -180,8 +181,11 @@ def _latency_ms(est, images, images_2, n: int) -> float:
     return float(np.median(times) * 1e3) if times else float("nan")
 
 
-def _run_look(look, path, seed, methods, params, n_latency, n_jobs):
-    """One look's rows, predictions, truth, labels and example (see :func:`run_force3d`)."""
+def _run_look(look, path, seed, methods, params, n_latency, n_jobs, save_dir):
+    """One look's rows, predictions, truth, labels and example (see :func:`run_force3d`).
+
+    Each fitted estimator is saved to ``save_dir/<look>/<method>`` so that the parent process
+    can time it alone, once no worker is training any more (``latency_ms_per_frame``)."""
     from cflab.dataset import load_dataset
     from cflab.models.zoo.biplane import (
         StereoFrames,
@@ -196,9 +200,6 @@ def _run_look(look, path, seed, methods, params, n_latency, n_jobs):
     y, y_true = ds.forces3d_N, ds.true_forces3d_N
     tr, te = split_3d(len(ds), seed)
     ftr, fte = frames.subset(tr), frames.subset(te)
-    lat_idx = te[:n_latency + 1]
-    imgs = [ds.read_image(int(i)) for i in lat_idx]
-    imgs2 = [ds.read_image(int(i), view=2) for i in lat_idx]
     rows, preds = [], {}
     for m in methods:
         est = make_biplane_estimator(m, geometry=geo, **params.get(m, {}))
@@ -216,9 +217,10 @@ def _run_look(look, path, seed, methods, params, n_latency, n_jobs):
                      "mae_true_N": mt["mae_N"], "rmse_true_N": mt["rmse_N"],
                      "r2_true": mt["r2"], "n_train": int(est.meta.get("n_train", 0)),
                      "n_test": int(len(te)), "n_failed": int((~ok).sum()),
-                     "latency_ms_per_frame": _latency_ms(est, imgs, imgs2, n_latency),
+                     "latency_ms_per_frame": float("nan"),  # timed by the parent, alone
                      "n_params": est.n_params, "fit_s": round(fit_s, 2),
                      "data_set": str(path)})
+        est.save(Path(save_dir) / look / m)
         log.info("%s %s: MAE true %s", look, m, mt["mae_N"])
     # the example pair for plot_views: the test pair with the largest |fz|
     i = int(te[np.argmax(np.abs(y_true[te, 2]))])
@@ -229,7 +231,7 @@ def _run_look(look, path, seed, methods, params, n_latency, n_jobs):
         "images": (a, b), "detected_px": (c1, c2), "triangulated_m": tri,
         "reprojected_px": None if tri is None else (geo.project(0, tri), geo.project(1, tri)),
         "view_names": [v[0] for v in geo.views], "force_true_N": y_true[i], "index": i}
-    return rows, preds, y_true[te], y[te], example
+    return rows, preds, y_true[te], y[te], example, te[:n_latency + 1]
 
 
 def run_force3d(paths: dict, *, seed: int = 0, methods=METHOD_ORDER, params: dict | None = None,
@@ -246,22 +248,36 @@ def run_force3d(paths: dict, *, seed: int = 0, methods=METHOD_ORDER, params: dic
     params : dict, optional
         ``{method: {param: value}}`` (e.g. epochs for quick mode).
     n_latency : int
-        Test pairs timed through ``predict_one`` (in the worker, beside the other look's
-        training: ``make bench`` measures latency on its own).
+        Test pairs timed through ``predict_one`` (after a warm-up pair), in this process once
+        every worker has finished: each estimator is saved by its worker, reloaded here and
+        timed alone, so the number is not loaded by the other look's training.
     n_jobs : int
         Workers (one look each).
     """
+    import tempfile
+
     from joblib import Parallel, delayed
+
+    from cflab.dataset import load_dataset
+    from cflab.models.zoo.biplane import load_biplane_estimator
 
     params = params or {}
     out = Force3DResult(settings={"seed": seed, "train_fraction": TRAIN_FRACTION,
                                   "methods": list(methods), "params": params})
     looks = list(paths)
     workers = min(n_jobs, len(looks))
-    res = Parallel(n_jobs=workers)(
-        delayed(_run_look)(lk, paths[lk], seed, tuple(methods), params, n_latency,
-                           1 if workers > 1 else n_jobs) for lk in looks)
-    for lk, (rows, preds, truth, labels, example) in zip(looks, res):
+    with tempfile.TemporaryDirectory(prefix="cflab_force3d_") as save_dir:
+        res = Parallel(n_jobs=workers)(
+            delayed(_run_look)(lk, paths[lk], seed, tuple(methods), params, n_latency,
+                               1 if workers > 1 else n_jobs, save_dir) for lk in looks)
+        for lk, (rows, *_, lat_idx) in zip(looks, res):
+            ds = load_dataset(paths[lk])
+            imgs = [ds.read_image(int(i)) for i in lat_idx]
+            imgs2 = [ds.read_image(int(i), view=2) for i in lat_idx]
+            for r in rows:
+                est = load_biplane_estimator(Path(save_dir) / lk / r["method"])
+                r["latency_ms_per_frame"] = _latency_ms(est, imgs, imgs2, n_latency)
+    for lk, (rows, preds, truth, labels, example, _) in zip(looks, res):
         out.rows.extend(rows)
         out.predictions.update({(lk, m): p for m, p in preds.items()})
         out.truth[lk], out.labels[lk], out.examples[lk] = truth, labels, example

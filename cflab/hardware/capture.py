@@ -4,9 +4,15 @@
 ``cv2.VideoCapture(source, cv2.CAP_ANY)``. Frame semantics:
 
 * **live sources** (an index, ``/dev/video*``, a URL): a background thread grabs continuously
-  and keeps only the newest frame; :meth:`OpenCVCamera.grab` returns the first frame that
-  arrived *after* the previous ``grab`` (waiting for it), so the control loop never sees a stale
-  frame from the driver's buffer, nor the same frame twice;
+  and keeps only the newest frame, so the control loop never sees a stale frame from the
+  driver's buffer. :meth:`OpenCVCamera.grab` returns that newest frame at once. When none has
+  arrived since the previous ``grab`` it waits at most ``new_frame_wait_s`` for one (default 0:
+  a control tick never waits on the camera), then returns the newest again — a repeat, flagged
+  in ``last_frame_repeated`` and counted by the control loop's frozen-frame check — with its
+  true age in ``last_frame_age_s``. (Waiting for a newer frame made a 30 Hz loop against a
+  30 frames/s camera drift into the camera's phase and miss deadlines: 38–384 per 33 ms run on
+  the virtual bench.) A newest frame older than ``stale_after_s`` is a stalled stream:
+  :class:`CameraError`;
 * **video files**: read sequentially, one file frame per ``grab()`` (the file's frame rate is
   not honoured: the loops pace themselves); at the end, ``loop`` restarts, else
   :class:`CameraError`.
@@ -97,12 +103,19 @@ class OpenCVCamera:
     def __init__(self, source: int | str, *, width_px: int = 640, height_px: int = 480,
                  exposure: float | None = None, calibration=None, grey: bool = True,
                  loop: bool = False, open_timeout_s: float = 3.0,
-                 latest: bool | None = None) -> None:
+                 latest: bool | None = None, new_frame_wait_s: float = 0.0,
+                 stale_after_s: float = 0.5) -> None:
         self.source = source
         self.name = f"camera {source}" if isinstance(source, int) else f"camera '{source}'"
         self._size = (int(width_px), int(height_px))
         self.loop = loop
         self.timeout_s = float(open_timeout_s)
+        self.new_frame_wait_s = float(new_frame_wait_s)
+        self.stale_after_s = float(stale_after_s)
+        for name, v in (("new_frame_wait_s", self.new_frame_wait_s),
+                        ("stale_after_s", self.stale_after_s)):
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{self.name}: {name} must be a finite number >= 0, got {v!r}")
         self.latest = _is_live(source) if latest is None else bool(latest)
         if not isinstance(source, int) and not _is_live(source) and not Path(source).is_file():
             raise CameraError(f"{self.name}: no such video file")
@@ -130,6 +143,10 @@ class OpenCVCamera:
         #: (latest-frame thread only, else None): part of its age at use, beside the device's
         #: own latency. The control loop's look-ahead adds it.
         self.last_frame_age_s: float | None = None
+        #: Whether the last frame ``grab`` returned had been returned before (no newer frame
+        #: arrived within ``new_frame_wait_s``; latest-frame thread only).
+        self.last_frame_repeated = False
+        self._last_out: np.ndarray | None = None
         self._seq = 0
         self._taken = 0
         self._error: str | None = None
@@ -199,12 +216,22 @@ class OpenCVCamera:
             return pending
         if self.latest:
             with self._cond:
+                # the first frame may take the device's start-up; later ones wait at most
+                # new_frame_wait_s for a frame the caller has not had yet
+                first = self._taken == 0
                 ok = self._cond.wait_for(lambda: self._seq > self._taken or self._error is not None
-                                         or self._stop.is_set(), timeout=self.timeout_s)
+                                         or self._stop.is_set(),
+                                         timeout=self.timeout_s if first else self.new_frame_wait_s)
                 if self._error is not None:
                     raise CameraError(f"{self.name}: {self._error}")
-                if not ok or self._stop.is_set():
+                if self._stop.is_set() or (first and not ok):
                     raise CameraError(f"{self.name}: no frame within {self.timeout_s:g} s")
+                held = time.perf_counter() - self._stamp
+                if not ok and held > self.stale_after_s:
+                    raise CameraError(f"{self.name}: no new frame for {held * 1e3:.0f} ms (more "
+                                      f"than stale_after_s = {self.stale_after_s:g} s): the "
+                                      "stream stalled")
+                self.last_frame_repeated = not ok
                 frame, self._taken, stamp = self._frame, self._seq, self._stamp
         else:
             ok, frame = self._cap.read()
@@ -216,10 +243,30 @@ class OpenCVCamera:
                 raise CameraError(f"{self.name}: no more frames (end of the file after "
                                   f"{self.frames} frames, or unreadable)")
         self.frames += 1
-        out = self._post(frame)
+        if self.latest and self.last_frame_repeated and self._last_out is not None:
+            out = self._last_out  # the same frame: the same (post-processed) array
+        else:
+            out = self._post(frame)
         if self.latest:
+            self._last_out = out
             self.last_frame_age_s = time.perf_counter() - stamp
         return out
+
+    def grab_new(self) -> np.ndarray:
+        """A frame that arrived after this call (waiting for it, up to ``open_timeout_s``):
+        what acquisition wants after a move — never a frame from before the move, never a
+        repeat. Files and folders: :meth:`grab`."""
+        if not self.latest or getattr(self, "_pending", None) is not None:
+            return self.grab()
+        t_call = time.perf_counter()
+        with self._cond:
+            ok = self._cond.wait_for(lambda: self._stamp > t_call or self._error is not None
+                                     or self._stop.is_set(), timeout=self.timeout_s)
+            if self._error is not None:
+                raise CameraError(f"{self.name}: {self._error}")
+            if not ok or self._stop.is_set():
+                raise CameraError(f"{self.name}: no new frame within {self.timeout_s:g} s")
+        return self.grab()
 
     def close(self) -> None:
         """Stop the grab thread and release the device."""
@@ -317,10 +364,11 @@ def open_camera(config: CameraDeviceConfig,
                               f"px, the camera runs at {config.width_px}x{config.height_px} px")
     kw = dict(width_px=config.width_px, height_px=config.height_px, calibration=cal,
               grey=config.grey, loop=config.loop)
+    live = dict(new_frame_wait_s=config.new_frame_wait_s, stale_after_s=config.stale_after_s)
     if not config.path:
         return OpenCVCamera(config.index,
                             exposure=None if config.auto_exposure else config.exposure,
-                            open_timeout_s=config.open_timeout_s, **kw)
+                            open_timeout_s=config.open_timeout_s, **live, **kw)
     src = config.path
     if not _is_live(src):
         p = Path(src)
@@ -329,4 +377,4 @@ def open_camera(config: CameraDeviceConfig,
             return ImageFolderCamera(p, **kw)
         src = str(p)
     return OpenCVCamera(src, exposure=None if config.auto_exposure else config.exposure,
-                        open_timeout_s=config.open_timeout_s, **kw)
+                        open_timeout_s=config.open_timeout_s, **live, **kw)

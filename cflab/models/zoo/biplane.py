@@ -590,19 +590,16 @@ class BiplaneCnnEstimator(BiplaneEstimator):
         self.n_params_ = int(model.count_params())
 
     def _call(self, x1, x2):
-        """``model([x1, x2], training=False)`` traced once into a ``tf.function`` (the eager
-        call of a two-input Keras model costs tens of ms of Python per frame)."""
+        """``model([x1, x2], training=False)`` traced once (:func:`cflab.models._keras.
+        traced_inference`: the eager call of a two-input Keras model costs tens of ms of Python
+        per frame)."""
         fn = self.__dict__.get("_traced")
         if fn is None:
-            import tensorflow as tf
+            from cflab.models._keras import traced_inference
 
             hh, ww = self.params["input_hw"]
-            spec = tf.TensorSpec((None, hh, ww, 1), tf.float32)
-            model = self.model_
-            fn = tf.function(lambda a, b: model([a, b], training=False),
-                             input_signature=[spec, spec])
-            self._traced = fn
-        return np.asarray(fn(x1, x2))
+            fn = self._traced = traced_inference(self.model_, [(hh, ww, 1)] * 2)
+        return fn(x1, x2)
 
     def _predict_frames(self, frames):
         X1, X2 = self._inputs(frames)

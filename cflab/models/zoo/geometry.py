@@ -108,6 +108,16 @@ class RigGeometry:
         """(n, 2) pixels (x right, y down) → (n, 2) bending-plane metres (x along the clamped
         tangent from the clamp, y toward the bending side)."""
         uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+        # one-entry memo: several parts of one estimate (the physics fit, the shape features)
+        # map the same centreline; the copy keeps a caller's later edit out of the memo
+        memo = self.__dict__.get("_plane_memo")
+        if memo is not None and memo[0].shape == uv.shape and np.array_equal(memo[0], uv):
+            return memo[1].copy()
+        out = self._to_plane(uv)
+        object.__setattr__(self, "_plane_memo", (uv.copy(), out.copy()))
+        return out
+
+    def _to_plane(self, uv) -> np.ndarray:
         if self.camera is None:
             d = np.stack([uv[:, 0] - self.base_px[0], self.base_px[1] - uv[:, 1]], axis=1)
             d /= self.px_per_m

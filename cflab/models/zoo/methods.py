@@ -469,8 +469,10 @@ class _Standardiser:
         return s
 
 
-def _rbf(A, B, gamma):
-    d2 = (A * A).sum(1)[:, None] + (B * B).sum(1)[None, :] - 2 * A @ B.T
+def _rbf(A, B, gamma, b2=None):
+    """RBF kernel exp(−γ |a − b|²); ``b2``: the precomputed squared norms of ``B``'s rows."""
+    b2 = (B * B).sum(1) if b2 is None else b2
+    d2 = (A * A).sum(1)[:, None] + b2[None, :] - 2 * A @ B.T
     return np.exp(-gamma * np.maximum(d2, 0.0))
 
 
@@ -743,7 +745,7 @@ class ElasticaResidualEstimator(ZooEstimator):
             phys._fit(frames, y, None)
         self.ei_factor_, self.pose_ = phys.ei_factor_, phys.pose_
         self.n_params_ = phys.n_params_
-        self.X_ = np.zeros((0, 1))
+        self.X_, self._x2 = np.zeros((0, 1)), None
         if len(y) < 5:
             return
         F, X = self._inputs(frames, phys)
@@ -774,7 +776,10 @@ class ElasticaResidualEstimator(ZooEstimator):
         if len(self.X_) == 0:
             return phys._predict_frames(frames)
         F, X = self._inputs(frames, phys)
-        return F + _rbf(self.xs_(X), self.X_, self.gamma_) @ self.coef_
+        b2 = self.__dict__.get("_x2")
+        if b2 is None:  # reset by _fit and _load
+            b2 = self._x2 = (self.X_ * self.X_).sum(1)
+        return F + _rbf(self.xs_(X), self.X_, self.gamma_, b2) @ self.coef_
 
     def _save(self, path):
         arrays = {"ei_factor": np.array(self.ei_factor_), "pose": self.pose_, "X": self.X_}
@@ -785,6 +790,7 @@ class ElasticaResidualEstimator(ZooEstimator):
     def _load(self, path):
         with np.load(path / "residual.npz", allow_pickle=False) as z:
             self.ei_factor_, self.pose_, self.X_ = float(z["ei_factor"]), z["pose"], z["X"]
+            self._x2 = None
             if len(self.X_):
                 self.coef_, self.gamma_ = z["coef"], float(z["gamma"])
                 self.xs_ = _Standardiser.from_arrays(z, "x")
@@ -864,12 +870,23 @@ class CnnEstimator(ZooEstimator):
                   epochs=self.params["epochs"], batch_size=self.params["batch_size"],
                   verbose=0, callbacks=cb if len(Xv) else [])
         self.model_ = model
+        self._traced = None
         self.n_params_ = int(model.count_params())
+
+    def _call(self, x):
+        """``model(x, training=False)`` traced once (:func:`cflab.models._keras.
+        traced_inference`): the eager call cost 10–16 ms per frame, over the 10 ms target."""
+        fn = self.__dict__.get("_traced")
+        if fn is None:
+            from cflab.models._keras import traced_inference
+
+            hh, ww = self.params["input_hw"]
+            fn = self._traced = traced_inference(self.model_, [(hh, ww, 1)])
+        return fn(x)
 
     def _predict_frames(self, frames):
         X = self._inputs(frames)
-        out = [np.asarray(self.model_(X[i:i + 256], training=False))
-               for i in range(0, len(X), 256)]
+        out = [self._call(X[i:i + 256]) for i in range(0, len(X), 256)]
         return self.ys_.inverse(np.vstack(out).astype(float))
 
     def predict_one(self, image):
@@ -880,7 +897,7 @@ class CnnEstimator(ZooEstimator):
         h, w = grey.shape
         small = cv2.resize(grey, (w // DOWNSAMPLE, h // DOWNSAMPLE), interpolation=cv2.INTER_AREA)
         x = roi_inputs([small], self.roi_, self.params["input_hw"])
-        return self.ys_.inverse(np.asarray(self.model_(x, training=False), float))[0]
+        return self.ys_.inverse(self._call(x).astype(float))[0]
 
     def _save(self, path):
         self.model_.save(path / "model.keras")
