@@ -226,7 +226,7 @@ def test_camera_config_live_options_are_checked():
     with pytest.raises(ValueError, match="new_frame_wait_s"):
         CameraDeviceConfig(new_frame_wait_s=-1.0)
     with pytest.raises(ValueError, match="stale_after_s"):
-        CameraDeviceConfig(stale_after_s=0.0)
+        CameraDeviceConfig(stale_after_s=-0.5)
 
 
 def test_camera_config_with_a_bad_calibration_file_names_it(tmp_path, video):

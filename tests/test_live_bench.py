@@ -116,8 +116,13 @@ def test_fault_usb_unplugged_mid_run(estimator):
 
 @pytest.mark.slow
 def test_fault_camera_stall_mid_run(estimator):
+    """A hung stream (connection open, no frames): the driver never blocks a tick, so the loop
+    sees the last frame again and stops on ``frozen_frames`` (``max_repeated_frames`` = 1: the
+    third identical frame), long before the driver's own stall error (``stale_after_s``).
+    Until the driver stopped waiting for a new frame, this stop was the driver's
+    ``camera_error`` after ``open_timeout_s``."""
     res = _fault_run(estimator, 1.5, lambda lb: lb.stall_camera())
-    assert res.stop_reason == "camera_error"
+    assert res.stop_reason == "frozen_frames"
     assert res.metrics["board_after"]["pwm"] == 0
     assert np.nanmax(res.truth_f_N) <= CEILING_N + 0.02
     # the blind retraction took the catheter off the surface

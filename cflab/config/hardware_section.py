@@ -256,7 +256,7 @@ class CameraDeviceConfig(Validated):
         check counts). 0 (default): never wait, so a control tick is not delayed by the camera.
     stale_after_s : float
         Live sources: ``grab()`` raises when the newest frame is older than this (a stalled
-        stream), seconds.
+        stream), seconds; 0 (default): ``open_timeout_s``.
     """
 
     _prefix = "hardware.camera"
@@ -272,7 +272,7 @@ class CameraDeviceConfig(Validated):
         "loop": Flag(),
         "open_timeout_s": Real(0.0, 3600.0, lo_open=True),
         "new_frame_wait_s": Real(0.0, 60.0),
-        "stale_after_s": Real(0.0, 3600.0, lo_open=True),
+        "stale_after_s": Real(0.0, 3600.0),
     }
 
     index: int = 0
@@ -286,7 +286,7 @@ class CameraDeviceConfig(Validated):
     loop: bool = False
     open_timeout_s: float = 3.0
     new_frame_wait_s: float = 0.0
-    stale_after_s: float = 0.5
+    stale_after_s: float = 0.0
 
 
 XL430_TICKS_PER_REV = 4096

@@ -11,8 +11,8 @@
   in ``last_frame_repeated`` and counted by the control loop's frozen-frame check — with its
   true age in ``last_frame_age_s``. (Waiting for a newer frame made a 30 Hz loop against a
   30 frames/s camera drift into the camera's phase and miss deadlines: 38–384 per 33 ms run on
-  the virtual bench.) A newest frame older than ``stale_after_s`` is a stalled stream:
-  :class:`CameraError`;
+  the virtual bench.) A newest frame older than ``stale_after_s`` (default: ``open_timeout_s``)
+  is a stalled stream: :class:`CameraError`;
 * **video files**: read sequentially, one file frame per ``grab()`` (the file's frame rate is
   not honoured: the loops pace themselves); at the end, ``loop`` restarts, else
   :class:`CameraError`.
@@ -104,14 +104,16 @@ class OpenCVCamera:
                  exposure: float | None = None, calibration=None, grey: bool = True,
                  loop: bool = False, open_timeout_s: float = 3.0,
                  latest: bool | None = None, new_frame_wait_s: float = 0.0,
-                 stale_after_s: float = 0.5) -> None:
+                 stale_after_s: float | None = None) -> None:
         self.source = source
         self.name = f"camera {source}" if isinstance(source, int) else f"camera '{source}'"
         self._size = (int(width_px), int(height_px))
         self.loop = loop
         self.timeout_s = float(open_timeout_s)
         self.new_frame_wait_s = float(new_frame_wait_s)
-        self.stale_after_s = float(stale_after_s)
+        # a stream silent for as long as a first frame may take has stalled (the tolerance the
+        # driver had when grab waited for a new frame up to open_timeout_s)
+        self.stale_after_s = self.timeout_s if stale_after_s is None else float(stale_after_s)
         for name, v in (("new_frame_wait_s", self.new_frame_wait_s),
                         ("stale_after_s", self.stale_after_s)):
             if not (np.isfinite(v) and v >= 0):
@@ -364,7 +366,8 @@ def open_camera(config: CameraDeviceConfig,
                               f"px, the camera runs at {config.width_px}x{config.height_px} px")
     kw = dict(width_px=config.width_px, height_px=config.height_px, calibration=cal,
               grey=config.grey, loop=config.loop)
-    live = dict(new_frame_wait_s=config.new_frame_wait_s, stale_after_s=config.stale_after_s)
+    live = dict(new_frame_wait_s=config.new_frame_wait_s,
+                stale_after_s=config.stale_after_s or None)
     if not config.path:
         return OpenCVCamera(config.index,
                             exposure=None if config.auto_exposure else config.exposure,
