@@ -89,6 +89,40 @@ def test_host_deadline_stops_the_live_twin_before_the_watchdog(live):
         assert live.ground_truth()["duty"] == 0
 
 
+@pytest.mark.slow
+def test_servos_turn_the_3d_twin_on_the_bench():
+    """The 3D plant: the Dynamixel driver (dynamixel-sdk on the emulated bus) turns the live 3D
+    twin's knob and handle roll; the camera driver's frame then shows what the simulated 3D
+    twin renders at that servo state (the tip within 0.5 px), and each move visibly changes
+    the view."""
+    import dataclasses
+
+    from cflab.config.control_twins import ManipulatorConfig
+    from cflab.hardware.emulators.live_twin import LiveTwinBench
+    from cflab.rigs import open_rig
+    from cflab.sim.manipulator3d import Manipulator3DTwin
+    from cflab.vision.centreline import centreline_points
+
+    with LiveTwinBench(seed=0, plant="manipulator3d") as lb:
+        with open_rig(lb.rig_file, backend="hardware", seed=0) as rig:
+            for servo in rig.servos.values():
+                servo.configure()
+                servo.torque_on()
+            tips = [centreline_points(rig.camera.grab_new())[-1]]
+            for name, goal in (("knob", 0.3), ("roll", 0.6)):
+                rig.servos[name].move_to(goal, timeout_s=10.0)
+                time.sleep(0.3)  # past the camera's latency
+                tips.append(centreline_points(rig.camera.grab_new())[-1])
+                truth = lb.servo_truth()
+                assert abs(truth[f"{name}_rad"] - goal) <= 0.011  # the driver's tolerance
+            sim = Manipulator3DTwin(dataclasses.replace(ManipulatorConfig(), render=True), None,
+                                    0, tracking=False, **truth)
+    tip_sim = centreline_points(sim.render_current())[-1]
+    assert np.hypot(*(tips[2] - tip_sim)) <= 0.5
+    assert np.hypot(*(tips[1] - tips[0])) > 5.0  # the knob bent the tip in view
+    assert np.hypot(*(tips[2] - tips[1])) > 5.0  # the roll turned its plane away
+
+
 def _fault_run(estimator, when_s: float, inject, experiment: str = "step"):
     from cflab.experiments.bench_control import run_bench_run
 

@@ -119,9 +119,10 @@ class EmulatedDynamixel(PtyDevice):
     ----------
     ids : iterable of int
         IDs of the servos on the bus.
-    speed_ticks_s : float
+    speed_ticks_s : float or dict
         Speed at which the present position follows the goal (torque on), ticks per second
-        (the XL430 does about 57 rpm no-load: ~3900 ticks/s; default a gentler 2000).
+        (the XL430 does about 57 rpm no-load: ~3900 ticks/s; default a gentler 2000); a dict
+        gives each ID its own.
 
     Attributes
     ----------
@@ -133,8 +134,11 @@ class EmulatedDynamixel(PtyDevice):
         Every valid instruction packet received.
     """
 
-    def __init__(self, ids=(1, 2), *, speed_ticks_s: float = 2000.0) -> None:
-        self.speed_ticks_s = float(speed_ticks_s)
+    def __init__(self, ids=(1, 2), *, speed_ticks_s: float | dict = 2000.0) -> None:
+        ids = tuple(ids)
+        self.speed_ticks_s = ({int(i): float(speed_ticks_s[i]) for i in ids}
+                              if isinstance(speed_ticks_s, dict)
+                              else dict.fromkeys(ids, float(speed_ticks_s)))
         self.servos: dict[int, _Servo] = {}
         for i in ids:
             t = bytearray(_TABLE_SIZE)
@@ -172,7 +176,7 @@ class EmulatedDynamixel(PtyDevice):
 
     # ------------------------------------------------------------------ simulation
     def _simulate(self, now: float) -> None:
-        for s in self.servos.values():
+        for i, s in self.servos.items():
             dt, s.t_last = now - s.t_last, now
             t = s.table
             if s.faults.hardware_error:
@@ -181,7 +185,7 @@ class EmulatedDynamixel(PtyDevice):
             goal = int.from_bytes(t[ADDR_GOAL_POSITION:ADDR_GOAL_POSITION + 4], "little",
                                   signed=True)
             if t[ADDR_TORQUE_ENABLE]:
-                step = self.speed_ticks_s * dt
+                step = self.speed_ticks_s[i] * dt
                 s.position += max(-step, min(step, goal - s.position))
             pos = int(round(s.position))
             t[ADDR_PRESENT_POSITION:ADDR_PRESENT_POSITION + 4] = pos.to_bytes(

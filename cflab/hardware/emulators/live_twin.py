@@ -11,7 +11,9 @@ the control loop's interpreter lock):
   starts its heartbeat surface, and the stage's micro-steps (intermediate positions during a
   move included) shift the surface along the insertion axis. Each camera frame's state (solved at
   its exposure time) goes to the camera process; the true force and the sensor wrench go to
-  shared memory (the DAQ stand-in samples it);
+  shared memory (the DAQ stand-in samples it). With ``plant="manipulator3d"`` the twin is the
+  3D one (:class:`cflab.sim.manipulator3d.Manipulator3DTwin`) and the process also hosts the
+  emulated Dynamixel bus, whose servos' present positions are its handle roll and knob;
 * the **camera process** renders every frame with the twin's renderer and noise keying (the
   same image the simulated twin would deliver), waits until the twin's camera latency
   (``frame_latency_frames`` frame periods after exposure) has passed, and publishes it on an
@@ -184,6 +186,38 @@ class _SimavrFirmware:
         self.sim.close()
 
 
+class _BenchServos:
+    """The emulated Dynamixel bus (ID 1 handle roll, ID 2 knob: the rig file's defaults) in the
+    plant process, turning the 3D twin: each servo's present position, which follows its goal at
+    the twin's servo speed (``AdaptiveImagingConfig.roll_speed_rad_per_s`` /
+    ``knob_speed_rad_per_s``), is the twin's handle roll / knob angle."""
+
+    def __init__(self, twin) -> None:
+        from cflab.config.hardware_section import XL430_TICKS_PER_REV
+        from cflab.hardware.emulators.dynamixel_bus import ADDR_PRESENT_POSITION, EmulatedDynamixel
+
+        self.twin = twin
+        self._addr = ADDR_PRESENT_POSITION
+        self._rad = 2 * np.pi / XL430_TICKS_PER_REV
+        cfg = twin.imaging  # the servos start at tick 2048 = 0 rad (ServoConfig.zero_ticks)
+        self.bus = EmulatedDynamixel(ids=(1, 2), speed_ticks_s={
+            1: cfg.roll_speed_rad_per_s / self._rad, 2: cfg.knob_speed_rad_per_s / self._rad})
+        self.port = self.bus.port
+
+    def _rad_of(self, dxl_id: int) -> float:
+        ticks = self.bus.value(dxl_id, self._addr, 4, signed=True)
+        return (ticks - 2048) * self._rad
+
+    def follow(self) -> None:
+        """Set the twin's servo targets to the servos' present positions (the twin slews at the
+        same speed, so it is where the servo is)."""
+        self.twin.set_roll(self._rad_of(1))
+        self.twin.set_knob(self._rad_of(2))
+
+    def close(self) -> None:
+        self.bus.close()
+
+
 def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_config: RigConfig,
                 seed: int, stage_step_m: float, hb_step_m: float, firmware: str,
                 plant: str = "manipulator") -> None:
@@ -193,15 +227,24 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
     from cflab.hardware.emulators.uno import EmulatedBoard
     from cflab.sim.manipulator import ManipulatorTwin, TwinHeartbeat
 
-    class _Twin(ManipulatorTwin):
+    spatial = plant == "manipulator3d"
+    if spatial:
+        from cflab.sim.manipulator3d import Manipulator3DTwin as _Base
+    else:
+        _Base = ManipulatorTwin
+
+    class _Twin(_Base):
         stage_offset_m = 0.0
 
         def _surface_at(self, t_s: float) -> float:
             return super()._surface_at(t_s) + self.stage_offset_m
 
     cfg = dataclasses.replace(manip, render=False, watchdog_s=100.0)  # the board's watchdog rules
-    tw = _Twin(cfg, rig_config, seed)
+    # the 3D twin's camera stays where the data set's was (no arm on the bench: the servos turn
+    # the handle under a fixed camera)
+    tw = _Twin(cfg, rig_config, seed, tracking=False) if spatial else _Twin(cfg, rig_config, seed)
     hb = TwinHeartbeat(tw)
+    servos = _BenchServos(tw) if spatial else None
     lock = threading.Lock()
     t_start = time.perf_counter()
     applied: list[tuple[float, int]] = []  # (perf time the H-bridge applies it, duty)
@@ -243,6 +286,8 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
                 stage_m = board.physical_position_steps * stage_step_m
             with lock:
                 tw.stage_offset_m = stage_m
+                if servos is not None:
+                    servos.follow()
                 dt = time.perf_counter() - t_start - tw.t_s
                 if dt > 0:
                     tw.advance(dt)
@@ -259,16 +304,21 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
             shared.write(np.array([*shared_vals, *wrench]))
             if k > sent_k[0]:
                 sent_k[0] = k
+                msg = (int(k), t_start + t_exp, np.asarray(centreline), np.asarray(face_point),
+                       np.asarray(force))
+                if spatial:  # the plane's pose in the camera at the exposure (handle roll)
+                    with lock:
+                        pose = tw._frame_pose.get(k) or tw.plane_in_camera()
+                    msg += (pose,)
                 try:
-                    frames_out.send((int(k), t_start + t_exp, np.asarray(centreline),
-                                     np.asarray(face_point), np.asarray(force)))
+                    frames_out.send(msg)
                 except (OSError, EOFError, BrokenPipeError):
                     return
 
     shared = _Shared(shared)
     th = threading.Thread(target=physics, name="live twin physics", daemon=True)
     th.start()
-    cmd.send(("ready", board.port))
+    cmd.send(("ready", (board.port, servos.port if servos is not None else None)))
     def truth(since):
         with lock:
             t = np.asarray(tw.truth_t_s) + t_start
@@ -286,13 +336,21 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
         return lambda *a: (board.unplug() if what == "unplug" else board.reset(float(a[0]))
                            ) or True
 
+    def servo_truth():
+        with lock:
+            return {"roll_rad": float(tw.roll_rad), "knob_rad": float(tw.knob_rad)} \
+                if spatial else ValueError("the planar manipulator has no handle roll or knob")
+
     try:
         _serve_commands(cmd, {"truth": truth, "applied": applied_since,
                               "unplug": fault("unplug"), "reset": fault("reset"),
-                              "board": lambda: _board_state(board, firmware)})
+                              "board": lambda: _board_state(board, firmware),
+                              "servos": servo_truth})
     finally:
         stop.set()
         th.join(timeout=2.0)
+        if servos is not None:
+            servos.close()
         board.close()
         shared.close()
         if firmware == "simavr":
@@ -396,14 +454,21 @@ def _acquisition_main(cmd, frames_address, shared, manip: ManipulatorConfig,
 
 # ============================================================================ camera process
 def _camera_main(cmd, manip: ManipulatorConfig, rig_config: RigConfig, seed: int,
-                 jpeg_quality: int) -> None:
+                 jpeg_quality: int, plant: str = "manipulator") -> None:
     """Entry of the camera process: render each frame, hold it for the camera latency,
     publish it on the MJPEG stream."""
     from cflab.hardware.emulators.frame_server import FrameServer
     from cflab.sim.manipulator import STREAM_CAMERA, ManipulatorTwin
 
-    # The renderer, its scene and its per-frame noise keying are the simulated twin's own.
-    tw = ManipulatorTwin(dataclasses.replace(manip, render=True), rig_config, seed)
+    # The renderer, its scene and its per-frame noise keying are the simulated twin's own
+    # (the 3D twin's: its posed renderer, the plane's pose in the camera sent with each frame).
+    if plant == "manipulator3d":
+        from cflab.sim.manipulator3d import Manipulator3DTwin
+
+        tw = Manipulator3DTwin(dataclasses.replace(manip, render=True), rig_config, seed,
+                               tracking=False)
+    else:
+        tw = ManipulatorTwin(dataclasses.replace(manip, render=True), rig_config, seed)
     latency_s = manip.frame_latency_frames / manip.camera_fps
     server = FrameServer(fps=manip.camera_fps, jpeg_quality=jpeg_quality)
     stalled = threading.Event()
@@ -420,9 +485,12 @@ def _camera_main(cmd, manip: ManipulatorConfig, rig_config: RigConfig, seed: int
                     frame = frames_in.recv()
             except (EOFError, OSError):
                 return
-            k, t_exp, centreline, face_point, force = frame
+            k, t_exp, centreline, face_point, force = frame[:5]
             rng = np.random.default_rng([seed, STREAM_CAMERA, int(k)])
-            img = tw.renderer.render(centreline, face_point, tw.face.unit_normal, rng)
+            if len(frame) > 5:  # the 3D twin: from the plane's pose at the exposure
+                img = tw.posed.render(frame[5], centreline, face_point, tw.face.unit_normal, rng)
+            else:
+                img = tw.renderer.render(centreline, face_point, tw.face.unit_normal, rng)
             wait = t_exp + latency_s - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
@@ -485,9 +553,12 @@ class LiveTwinBench:
         Start the emulated Dynamixel bus (IDs 1 and 2) in this process.
     jpeg_quality : int
         JPEG quality of the camera stream.
-    plant : {"manipulator", "acquisition"}
+    plant : {"manipulator", "manipulator3d", "acquisition"}
         The twin behind the devices: the control chapter's manipulator (insertion motor,
-        heartbeat, stage shifting the surface), or the data-set rig
+        heartbeat, stage shifting the surface); the same with the 3D twin
+        (:class:`cflab.sim.manipulator3d.Manipulator3DTwin`: spatial rod, handle roll and knob
+        pre-bend), whose handle roll and knob the emulated Dynamixels (ID 1, ID 2; hosted by the
+        plant process) turn while the camera stays at the data set's pose; or the data-set rig
         (:class:`cflab.sim.twin.UniplanarTwin`, its stage driven by the board's micro-steps:
         notebook 02 on the bench).
     firmware : {"python", "simavr"}
@@ -524,10 +595,11 @@ class LiveTwinBench:
         self.manip_config = manip_config or ManipulatorConfig()
         base = rig_config or RigConfig()
         self.rig_config = dataclasses.replace(base, backend="twin", hardware=None)
-        if plant not in ("manipulator", "acquisition"):
-            raise ValueError(f"plant must be 'manipulator' or 'acquisition', got {plant!r}")
-        stage = stage or (StageConfig(step_rate_hz=4000.0, settle_s=0.01) if plant == "manipulator"
-                          else base.stage)
+        if plant not in ("manipulator", "manipulator3d", "acquisition"):
+            raise ValueError("plant must be 'manipulator', 'manipulator3d' or 'acquisition', "
+                             f"got {plant!r}")
+        stage = stage or (StageConfig(step_rate_hz=4000.0, settle_s=0.01)
+                          if plant != "acquisition" else base.stage)
         self.rig_config = dataclasses.replace(self.rig_config, stage=stage)
         self.firmware = firmware
         self.plant = plant
@@ -544,18 +616,22 @@ class LiveTwinBench:
             _AUTHKEY[0] = _AUTHKEY[0] or secrets.token_bytes(16)
             self._listener = Listener(family="AF_UNIX", authkey=_AUTHKEY[0])
             self._lock = threading.Lock()
-            self._start("camera", (self.manip_config, self.rig_config, self.seed, jpeg_quality),
-                        start_timeout_s)
+            self._start("camera", (self.manip_config, self.rig_config, self.seed, jpeg_quality,
+                                   plant), start_timeout_s)
             frames_address = self._wait_ready("camera", start_timeout_s, "listening")
             self._start("plant", (frames_address, self._shared.name, self.manip_config,
                                   self.rig_config, self.seed, stage.step_m, hb_step_m, firmware,
                                   plant),
                         start_timeout_s)
             self._lock = threading.Lock()
-            self.port = self._wait_ready("plant", start_timeout_s)
+            ports = self._wait_ready("plant", start_timeout_s)
+            self.port, servo_port = ports if isinstance(ports, tuple) else (ports, None)
             self.camera_url = self._wait_ready("camera", start_timeout_s)
-            if servos:
+            if plant == "manipulator3d":
+                servos = True  # the plant process hosts them: they turn its handle and knob
+            elif servos:
                 self.dynamixel = EmulatedDynamixel(ids=(1, 2))
+                servo_port = self.dynamixel.port
             cal = synthetic_mini40_calibration()
             cal = type(cal)(cal.matrix, serial="FT-VIRTUAL")
             write_ati_calibration(self.folder / "FT-VIRTUAL.cal", cal, basic_dz=5.0)
@@ -564,7 +640,7 @@ class LiveTwinBench:
                 daq=DaqConfig(calibration_file="FT-VIRTUAL.cal", driver="virtual",
                               samples_per_read=10, rate_hz=1000.0),
                 camera=CameraDeviceConfig(path=self.camera_url, open_timeout_s=1.0),
-                servos=ServosConfig(port=self.dynamixel.port) if servos else None)
+                servos=ServosConfig(port=servo_port) if servos else None)
             self.config = dataclasses.replace(base, backend="hardware", stage=stage, hardware=hw)
             self.rig_file = save_config(self.config, self.folder / "live_bench.toml")
         except BaseException:
@@ -694,6 +770,11 @@ class LiveTwinBench:
     def board_state(self) -> dict:
         """The emulated UNO's duty, watchdog flag, reset count and link state."""
         return self._ask("plant", "board")
+
+    def servo_truth(self) -> dict:
+        """The 3D twin's true handle roll and knob angle now, rad (``plant="manipulator3d"``;
+        evaluation only: the servo driver reads the servos' own present positions)."""
+        return self._ask("plant", "servos")
 
     def evaluation_rig(self, rig: Rig):
         """``rig`` with this twin's ground truth attached, for the control loop's log only
