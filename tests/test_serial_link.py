@@ -275,3 +275,38 @@ def test_deadline_stops_a_duty_that_is_not_renewed(board):
         assert board.pwm == 60
     finally:
         link.close()
+
+
+def test_a_short_reset_is_caught_after_the_retry_that_outlived_it(board):
+    """A reset whose boot ends within the retries: the command's retry succeeds on the fresh
+    board, but the link then checks the board (a reply after a silence) and finds the firmware's
+    'unconfigured' flag: LinkInconsistentError, the motor stopped, further commands refused."""
+    from cflab.exceptions import LinkInconsistentError
+
+    link = _link(board, timeout_s=0.15, retries=4)
+    try:
+        link.motor.set_pwm(50)
+        assert board.pwm == 50
+        board.reset(0.2)  # bytes lost for 0.2 s: the first attempt, not the later ones
+        with pytest.raises(LinkInconsistentError, match="reset since it was configured"):
+            link.motor.set_pwm(60)
+        assert board.pwm == 0 and board.resets == 1
+        with pytest.raises(LinkLostError, match="inconsistent"):
+            link.motor.set_pwm(10)
+    finally:
+        link.close()
+
+
+def test_a_reset_between_commands_is_caught_by_the_keep_alive_ping(board):
+    """No silence at all (a reset with no boot wait between two commands): the next PING sees
+    the flag."""
+    from cflab.exceptions import LinkInconsistentError
+
+    link = _link(board)
+    try:
+        assert link.ping()[2] & P.FLAG_UNCONFIGURED == 0  # configured at open
+        board.reset(0.0)
+        with pytest.raises(LinkInconsistentError, match="unconfigured"):
+            link.ping()
+    finally:
+        link.close()

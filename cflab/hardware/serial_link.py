@@ -176,9 +176,11 @@ class SerialLink:
         self.hello = fields
         self._position = fields[1]
         self._inconsistent = ""
+        self._configured = False
         sc = self.stage_config
         self.request("CFG", *self.limits_steps, max(1, round(sc.step_rate_hz)),
                      round(sc.settle_s * 1000), self.config.watchdog_ms)
+        self._configured = True  # from now on, the 'unconfigured' flag means a reset
         log.info("%s: cflab board protocol %d, stage at %d micro-steps", self.config.port,
                  fields[0], self._position)
 
@@ -281,6 +283,7 @@ class SerialLink:
             t0 = time.perf_counter()
             reuse = False
             why = "no reply"
+            silent = False  # an attempt got no reply at all (a reset's boot, a cable glitch)
             attempt = 0
             while attempt <= retries:
                 try:
@@ -291,6 +294,7 @@ class SerialLink:
                         raw = self._readline(deadline)
                         if raw is None:
                             why = f"no reply within {timeout_s:.3g} s"
+                            silent = True
                             break
                         try:
                             rep = P.parse_reply(raw)
@@ -311,6 +315,9 @@ class SerialLink:
                             log.debug("%s: %s -> %s (attempt %d, %.1f ms)", self.config.port,
                                       text, raw[:-1].decode("ascii", "replace"), attempt + 1,
                                       1e3 * (time.perf_counter() - t0))
+                            if silent and cmd != "PING" and getattr(self, "_configured", False):
+                                # answered after a silence: was the board reset meanwhile?
+                                self._check_not_reset(f"{text} answered after a silence")
                             return rep
                         if rep.code in _TRANSPORT_CODES:
                             why = f"board reports {ErrorCode(rep.code).name}"
@@ -339,18 +346,40 @@ class SerialLink:
                           retries + 1)
             raise LinkLostError(f"{self.config.port}: {text}: {why} after {retries + 1} attempt(s)")
 
+    def _check_not_reset(self, context: str) -> None:
+        """PING; a set 'unconfigured' flag (the board was reset since :meth:`open` configured
+        it) declares the link inconsistent (:class:`LinkInconsistentError`)."""
+        vals = self._reply_ints(self.request("PING"), "PING", 3)
+        if vals[2] & P.FLAG_UNCONFIGURED:
+            self._declare_inconsistent(
+                f"the board was reset since it was configured ({context}; PING flag "
+                f"'unconfigured': power-on defaults, position counter {vals[0]} instead of "
+                f"{self._position})")
+
     def ping(self, *, timeout_s: float | None = None) -> tuple[int, int, int]:
         """``PING``: ``(position_steps, pwm, flags)``; flags bit 0 moving, 1 heartbeat, 2 watchdog
-        tripped. The host's position and duty are updated from the reply once it passed the
-        range checks."""
+        tripped, 3 unconfigured (no ``CFG`` since a reset). The host's position and duty are
+        updated from the reply once it passed the range checks.
+
+        Raises
+        ------
+        LinkInconsistentError
+            The reply is out of range, or the board was reset since this link configured it
+            (flag bit 3: its position counter and configuration are the power-on ones, however
+            quickly it came back — a reset shorter than the retries would otherwise pass as a
+            slow reply)."""
         with self.command("PING"), self._lock:  # exchange and state update as one
             rep = self.request("PING", timeout_s=timeout_s)
             vals = self._reply_ints(rep, "PING", 3)
             pos, pwm, flags = vals
             lo, hi = self.limits_steps
-            if not (lo <= pos <= hi and abs(pwm) <= P.PWM_MAX and 0 <= flags <= 7):
+            if not (lo <= pos <= hi and abs(pwm) <= P.PWM_MAX and 0 <= flags <= P.PING_FLAGS_MAX):
                 self._declare_inconsistent(f"PING reply {vals} is out of range (position within "
                                            f"[{lo}, {hi}], duty within ±{P.PWM_MAX})")
+            if flags & P.FLAG_UNCONFIGURED:
+                self._declare_inconsistent(
+                    "the board was reset since it was configured (PING flag 'unconfigured': "
+                    f"power-on defaults, position counter {pos} instead of {self._position})")
             self._position = pos
             if pwm != self.motor.pwm:
                 log.info("%s: the board's duty is %d (host had %d%s)", self.config.port, pwm,

@@ -50,6 +50,10 @@ STEP_RATE_MIN_HZ, STEP_RATE_MAX_HZ = 1, 5000
 SETTLE_MAX_MS = 10_000
 WATCHDOG_MIN_MS, WATCHDOG_MAX_MS = WATCHDOG_RANGE_MS
 PWM_MAX = 255
+#: PING flag bits: stage moving, heartbeat on, watchdog tripped, unconfigured (no CFG since the
+#: last reset: the firmware sets it at every reset, a valid CFG clears it).
+FLAG_MOVING, FLAG_HEARTBEAT, FLAG_WATCHDOG, FLAG_UNCONFIGURED = 1, 2, 4, 8
+PING_FLAGS_MAX = 15
 HB_AMP_MAX_STEPS = 4000
 HB_RATE_MAX_MHZ = 5000
 HB_PEAK_RATE_MAX_HZ = 4000  # 2*pi*amplitude*rate, steps/s

@@ -127,6 +127,7 @@ class EmulatedBoard(PtyDevice):
         self._unplug = threading.Event()
         self.unplugged = False
         self._boot_until = 0.0
+        self.unconfigured = True  # PING flag bit 3: no CFG since the last reset
         self.resets = 0
         self._pos_lost_steps = 0  # stage travel the position counter lost in resets
         self._thread = threading.Thread(target=self._run, name="EmulatedBoard", daemon=True)
@@ -178,6 +179,7 @@ class EmulatedBoard(PtyDevice):
             self._overflow = False
             self._last_valid = now
             self._boot_until = now + float(boot_s)
+            self.unconfigured = True
             self.resets += 1
         log.info("emulated board: firmware reset (boot %.2f s)", boot_s)
 
@@ -362,6 +364,7 @@ class EmulatedBoard(PtyDevice):
         elif cmd == "CFG":
             mn, mx, self.step_rate_hz, self.settle_ms, self.watchdog_ms = args
             self.limits_steps = (mn, mx)
+            self.unconfigured = False
             self._ok(seq)
         elif cmd == "MOVE":
             self._last_valid = now
@@ -386,7 +389,7 @@ class EmulatedBoard(PtyDevice):
             self._ok(seq)
         elif cmd == "PING":
             flags = (self._move is not None) | (self.heartbeat is not None) << 1 | \
-                self.watchdog_tripped << 2
+                self.watchdog_tripped << 2 | self.unconfigured << 3
             self._ok(seq, pos, self.pwm, flags)
         elif cmd == "ZERO":
             self._pos = 0

@@ -47,6 +47,9 @@ static int16_t motorPwm = 0;
 // once), which would let the watchdog fire up to about 1 ms before cfgWatchdogMs.
 static uint32_t lastValidUs = 0;
 static bool watchdogTripped = false;
+// Set at every reset (power-on defaults in force, position counter 0), cleared by a valid CFG:
+// PING's flag bit 3 tells a host that configured the board that it has since been reset.
+static bool unconfigured = true;
 
 // ---------------------------------------------------------------- heartbeat
 static bool hbOn = false;
@@ -190,7 +193,8 @@ static void pulse(uint8_t pin) {
 static void sendStatusFields() {
   rLong(stagePos);
   rLong(motorPwm);
-  rLong((stageState != STAGE_IDLE ? 1 : 0) | (hbOn ? 2 : 0) | (watchdogTripped ? 4 : 0));
+  rLong((stageState != STAGE_IDLE ? 1 : 0) | (hbOn ? 2 : 0) | (watchdogTripped ? 4 : 0) |
+        (unconfigured ? 8 : 0));
 }
 
 // ---------------------------------------------------------------- command execution
@@ -237,6 +241,7 @@ static void execute(uint16_t seq, char **tok, uint8_t ntok) {
     cfgStepRateHz = a[2];
     cfgSettleMs = a[3];
     cfgWatchdogMs = a[4];
+    unconfigured = false;
     lastValidUs = micros();
     rStart(seq);
     rWord("OK");
