@@ -12,7 +12,8 @@ an estimator — no truth — so the same call runs on the twin, the virtual ben
 3. **Constrained pattern search** on the rig, in log-gain space within ``[1/4, 4]`` × the start,
    each trial a short 1 Hz sinusoid and a 0.2 N step; the trial's cost is measured on the
    *estimate* (the bench has no truth): ``J = RMS_sine + RMS_step`` (N). A trial stopped by the
-   safety layer costs ``J + 1``. Between trials the loop backs the catheter off (desired 0 N).
+   safety layer costs ``J + 1``. Between trials the loop backs the catheter off the surface
+   (desired 0 N, no retraction once the estimate shows free space: :data:`BACKOFF_FREE_N`).
 4. **Confirmation**: the chosen gains are run once more and *that* trial's cost is reported
    (the search's minimum is optimistically biased by the estimate's noise).
 
@@ -32,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cflab.control.controllers import PlantModel, make_controller
+from cflab.control.controllers import ForceController, PlantModel, make_controller
 from cflab.control.identification import MotorSpec, identify_plant
 from cflab.control.loop import ControlResult, SafetyConfig, run_loop
 from cflab.control.pd import PDConfig
@@ -65,6 +66,38 @@ def tuning_safety(safety: SafetyConfig | None = None) -> SafetyConfig:
     return safety
 
 
+#: Estimate (N) below which a back-off counts as off the surface and stops retracting: twice the
+#: 5–10 mN free-space noise of the estimators in the loop, half the trials' 0.04 N least force.
+BACKOFF_FREE_N = 0.02
+
+
+class _BackOff(ForceController):
+    """The trial's controller backing the catheter off between trials: its own (retracting)
+    duty while the estimate shows contact, duty 0 once the estimate is below
+    :data:`BACKOFF_FREE_N`. Regulating to 0 N in free space instead let a small positive
+    free-space bias of the estimate (its noise, or an MJPEG stream's) retract the catheter a
+    little further after every trial; on the virtual bench the last trials of a 120 s search
+    then never reached the surface (their true force stayed 0, their cost 4.6x the offline
+    gains')."""
+
+    name = "back_off"
+
+    def __init__(self, inner: ForceController) -> None:
+        self.inner = inner
+        self.period_s = inner.period_s
+        self.pd = inner.pd  # the gains the loop records
+
+    def start(self, reference) -> None:
+        self.inner.start(reference)
+
+    def step(self, t_s: float, f_desired_N: float, f_estimated_N: float) -> float:
+        duty = self.inner.step(t_s, f_desired_N, f_estimated_N)  # keeps the inner state going
+        return 0.0 if f_estimated_N <= BACKOFF_FREE_N else min(0.0, duty)
+
+    def describe(self) -> dict:
+        return {"name": self.name, "inner": self.inner.describe()}
+
+
 def trial_cost(rig, estimator, controller, *, quick: bool = False,
                safety: SafetyConfig | None = None, seed: int = 0) -> dict:
     """One tuning trial on ``rig``: 1 Hz sine, back off, 0.2 N step, back off; cost on the
@@ -86,8 +119,8 @@ def trial_cost(rig, estimator, controller, *, quick: bool = False,
         if res.stop_reason != "completed":
             penalty += 1.0
             out.setdefault("stop_reason", res.stop_reason)
-        b = run_loop(rig, estimator, back, controller, safety=safety, name="back_off", seed=seed,
-                     trip_log_level=logging.DEBUG)
+        b = run_loop(rig, estimator, back, _BackOff(controller), safety=safety, name="back_off",
+                     seed=seed, trip_log_level=logging.DEBUG)
         mx.append(_max_true(b))
     terms = [v for k, v in out.items() if k.startswith("rms_")]
     cost = float(sum(terms)) + penalty if all(math.isfinite(v) for v in terms) else 1.0 + penalty
@@ -211,8 +244,8 @@ def autotune(rig, estimator, *, controller: str = "pd_ff", period_s: float = 1 /
     model, ident = identify_plant(rig, estimator, period_s=period_s, motor=motor,
                                   cycles=1.0 if quick else 2.0, safety=safety, seed=seed)
     mx = [_max_true(ident)]
-    run_loop(rig, estimator, step_reference(0.0, 0.8), make_controller("pd", PDConfig(
-        800.0, 10.0, period_s=period_s)), safety=safety, name="back_off")
+    run_loop(rig, estimator, step_reference(0.0, 0.8), _BackOff(make_controller("pd", PDConfig(
+        800.0, 10.0, period_s=period_s))), safety=safety, name="back_off")
     tick_bar()
     start = model_based_gains(model, period_s)
     lo = np.log([start.kp_pwm_per_N / 4, start.kd_pwm_s_per_N / 4 + 1.0])

@@ -206,7 +206,8 @@ def autotune_on_twin(estimator, *, controller: str = "pd_ff", period_s: float = 
 
 def autotune_on_bench(estimator, *, controller: str = "pd_ff", period_s: float = 1 / 30,
                       budget_s: float = 120.0, quick: bool = False, seed: int = 0,
-                      manip_config=None, progress: bool = True) -> tuple:
+                      manip_config=None, progress: bool = True,
+                      safety: SafetyConfig | None = None) -> tuple:
     """Run :func:`cflab.control.autotune.autotune` on the live-twin virtual bench (the real
     drivers against :class:`~cflab.hardware.emulators.live_twin.LiveTwinBench` on the wall
     clock) and compare with the offline-tuned gains' cost on a bench of the same kind.
@@ -248,7 +249,7 @@ def autotune_on_bench(estimator, *, controller: str = "pd_ff", period_s: float =
             t_perf0 = time.perf_counter()
             res = autotune(rig, estimator, controller=controller, period_s=period_s,
                            budget_s=budget_s, quick=quick, seed=seed, progress=progress,
-                           motor=motor)
+                           motor=motor, safety=safety)
             # frame age at use and command-to-actuation latency over the whole tuning run
             timing = latency_stats(None, rig, exposures=[
                 (e, p) for _k, e, p in lb.published_since(t_perf0 - 1.0)],
@@ -263,7 +264,7 @@ def autotune_on_bench(estimator, *, controller: str = "pd_ff", period_s: float =
             warm_up(estimator, hw)
             off = trial_cost(lb.evaluation_rig(hw), estimator,
                              make_controller(controller, offline, model=res.model),
-                             quick=quick, seed=seed)
+                             quick=quick, seed=seed, safety=safety)
     res.backend = "virtual_bench"
     summary = {**res.to_dict(), "offline_cost": off["cost"],
                "offline_max_true_N": off["max_true_N"],
