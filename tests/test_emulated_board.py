@@ -156,16 +156,6 @@ def test_acquisition_end_to_end_and_resume(tmp_path):
 
 def test_unconfigured_flag_set_at_reset_cleared_by_cfg(board, raw):
     """As the firmware (tests/firmware): PING flag bit 3 from reset until a valid CFG."""
-    raw.send(P.frame(b"1 PING"))
-    assert raw.reply().ints()[2] == P.FLAG_UNCONFIGURED
-    raw.send(P.frame(b"2 CFG 10 20 800 50 300"))  # limits exclude position 0: RANGE
-    assert raw.reply().code == ErrorCode.RANGE
-    raw.send(P.frame(b"3 PING"))
-    assert raw.reply().ints()[2] & P.FLAG_UNCONFIGURED
-    raw.send(P.frame(b"4 CFG -1000 8000 800 50 300"))
-    assert raw.reply().ok
-    raw.send(P.frame(b"5 PING"))
-    assert raw.reply().ints() == (0, 0, 0)
-    board.reset(0.0)
-    raw.send(P.frame(b"6 PING"))
-    assert raw.reply().ints() == (0, 0, P.FLAG_UNCONFIGURED)
+    from tests.board_checks import check_unconfigured_flag
+
+    check_unconfigured_flag(raw, reset=lambda: board.reset(0.0))

@@ -123,8 +123,13 @@ class _FakeLiveCapture:
     def get(self, prop):
         return 200.0
 
+    period_s = 0.005
+    stall_after = 10**9  # frames before the stream hangs (reads then never return a frame)
+
     def read(self):
-        time.sleep(0.005)
+        time.sleep(self.period_s)
+        if self.k >= self.stall_after:
+            return False, None
         self.k += 1
         img = np.zeros((480, 640), np.uint8)
         img[0, 0] = self.k % 256
@@ -151,20 +156,9 @@ def test_live_source_serves_the_latest_frame_never_a_stale_one(monkeypatch):
 
 
 class _StallingLiveCapture(_FakeLiveCapture):
-    """Numbered frames every 50 ms until ``stall_after`` frames, then reads that never return
-    a frame (a hung stream: the connection stays open)."""
+    """Numbered frames every 50 ms (until ``stall_after`` frames, then a hung stream)."""
 
-    stall_after = 10**9
-
-    def read(self):
-        if self.k >= self.stall_after:
-            time.sleep(0.05)
-            return False, None
-        time.sleep(0.05)
-        self.k += 1
-        img = np.zeros((480, 640), np.uint8)
-        img[0, 0] = self.k % 256
-        return True, img
+    period_s = 0.05
 
 
 def test_live_source_by_default_never_waits_and_flags_a_repeat(monkeypatch):

@@ -545,19 +545,10 @@ def test_failed_motor_command_stops_the_motor(sim_board, monkeypatch):
 def test_unconfigured_flag_set_at_reset_cleared_by_cfg(sim_board):
     """PING flag bit 3: set from reset until a valid CFG (a refused CFG leaves it set), so a
     host that configured the board can tell it was reset since."""
+    from tests.board_checks import check_unconfigured_flag
+
     raw = RawPort(sim_board.port)
     try:
-        raw.send(P.frame(b"1 PING"))
-        assert raw.reply().ints()[2] == P.FLAG_UNCONFIGURED
-        raw.send(P.frame(b"2 HELLO"))
-        assert raw.reply().ok
-        raw.send(P.frame(b"3 CFG 10 20 800 50 300"))  # limits exclude position 0: RANGE
-        assert raw.reply().code == ErrorCode.RANGE
-        raw.send(P.frame(b"4 PING"))
-        assert raw.reply().ints()[2] & P.FLAG_UNCONFIGURED
-        raw.send(P.frame(b"5 CFG -1000 8000 800 50 300"))
-        assert raw.reply().ok
-        raw.send(P.frame(b"6 PING"))
-        assert raw.reply().ints() == (0, 0, 0)
+        check_unconfigured_flag(raw)
     finally:
         raw.close()
