@@ -148,24 +148,15 @@ def _cmd_train_method(args: argparse.Namespace) -> int:
     y = ds.forces_N
     tr = order[:n_train]
     est.fit(frames.subset(tr), y[tr], val=(frames.subset(val), y[val]))
-    est.meta.update(dataset_fingerprint=ds.fingerprint(), seed=args.seed,
-                    train_rows=tr.tolist())
-    pred = est.predict(frames.subset(test))
-    ok = np.all(np.isfinite(pred), axis=1)
-    est.save(args.out)
-    sys.stdout.write(f"{args.method}: {n_train} training frames, split {n_tr}/{n_va}/"
-                     f"{len(test)} (seed {args.seed}), {est.n_params} parameters\n")
-    sys.stdout.write(_metrics_text("test", force_metrics(y[test][ok], pred[ok])))
-    if ds.true_forces_N is not None:
-        sys.stdout.write(_metrics_text("test vs true force",
-                                       force_metrics(ds.true_forces_N[test][ok], pred[ok])))
-    sys.stdout.write(f"saved {args.out}\n")
-    return 0
+    return _save_and_report(
+        est, args, ds, frames, tr, test, y, ds.true_forces_N,
+        f"{args.method}: {n_train} training frames, split {n_tr}/{n_va}/{len(test)} "
+        f"(seed {args.seed})", lambda label, truth, pred: _metrics_text(
+            label, force_metrics(truth, pred)))
 
 
 def _cmd_train_biplane(args: argparse.Namespace) -> int:
     """``train --views 2 --method NAME``: a two-view method on a seeded split (75 % train)."""
-    import numpy as np
 
     from cflab.dataset import load_dataset
     from cflab.experiments.force3d import split_3d
@@ -189,16 +180,28 @@ def _cmd_train_biplane(args: argparse.Namespace) -> int:
     frames = StereoFrames.from_dataset(ds, n_jobs=2)
     y = ds.forces3d_N
     est.fit(frames.subset(tr), y[tr])
-    est.meta.update(dataset_fingerprint=ds.fingerprint(), seed=args.seed, train_rows=tr.tolist())
-    pred = est.predict(frames.subset(te))
+    return _save_and_report(
+        est, args, ds, frames, tr, te, y, ds.true_forces3d_N,
+        f"{args.method} (two views): {len(tr)} training pairs, {len(te)} test "
+        f"(seed {args.seed})", lambda label, truth, pred: _metrics3d_text(
+            label, force3d_metrics(truth, pred)))
+
+
+def _save_and_report(est, args, ds, frames, train_rows, test_rows, y, y_true, header, report):
+    """The end of every ``train --method``: record the data set and split in the estimator's
+    meta, save it, print its test metrics (against the labels and, where the folder has them,
+    the true forces; test frames without an estimate are left out)."""
+    import numpy as np
+
+    est.meta.update(dataset_fingerprint=ds.fingerprint(), seed=args.seed,
+                    train_rows=np.asarray(train_rows).tolist())
+    pred = est.predict(frames.subset(test_rows))
     ok = np.all(np.isfinite(pred), axis=1)
     est.save(args.out)
-    sys.stdout.write(f"{args.method} (two views): {len(tr)} training pairs, {len(te)} test "
-                     f"(seed {args.seed}), {est.n_params} parameters\n")
-    sys.stdout.write(_metrics3d_text("test", force3d_metrics(y[te][ok], pred[ok])))
-    if ds.true_forces3d_N is not None:
-        sys.stdout.write(_metrics3d_text("test vs true force",
-                                         force3d_metrics(ds.true_forces3d_N[te][ok], pred[ok])))
+    sys.stdout.write(f"{header}, {est.n_params} parameters\n")
+    sys.stdout.write(report("test", y[test_rows][ok], pred[ok]))
+    if y_true is not None:
+        sys.stdout.write(report("test vs true force", y_true[test_rows][ok], pred[ok]))
     sys.stdout.write(f"saved {args.out}\n")
     return 0
 

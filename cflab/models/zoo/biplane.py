@@ -684,11 +684,7 @@ def is_biplane_folder(path) -> bool:
 
 def load_biplane_estimator(path) -> BiplaneEstimator:
     """Load a folder written by :meth:`BiplaneEstimator.save` (TensorFlow only for the CNN)."""
-    path = Path(path)
-    if not is_biplane_folder(path):
-        raise FileNotFoundError(f"{path / ZOO_FILE}: missing or not a two-view estimator")
-    info = json.loads((path / ZOO_FILE).read_text())
-    method = info.get("method")
-    if method not in BIPLANE_METHODS:
-        raise ValueError(f"{path}: unknown two-view method {method!r}")
-    return BIPLANE_METHODS[method]._from_folder(path, info)
+    from cflab.models.zoo.methods import load_registered
+
+    return load_registered(path, BIPLANE_METHODS, is_folder=is_biplane_folder,
+                           missing="missing or not a two-view estimator", kind="two-view method")

@@ -931,16 +931,24 @@ def is_zoo_folder(path) -> bool:
     return (Path(path) / ZOO_FILE).is_file()
 
 
-def load_estimator(path) -> ZooEstimator:
-    """Load a folder written by :meth:`ZooEstimator.save` (TensorFlow only for ``cnn``)."""
+def load_registered(path, registry: dict, *, is_folder, missing: str, kind: str = "method"):
+    """Load an estimator folder whose ``ZOO_FILE`` names a method of ``registry`` (the one- and
+    two-view loaders): ``is_folder(path)`` false → ``FileNotFoundError`` ending ``missing``; an
+    unknown method → ``ValueError`` naming the folder."""
     path = Path(path)
-    if not is_zoo_folder(path):
-        raise FileNotFoundError(f"{path / ZOO_FILE}: missing (not an estimator-zoo folder)")
+    if not is_folder(path):
+        raise FileNotFoundError(f"{path / ZOO_FILE}: {missing}")
     info = json.loads((path / ZOO_FILE).read_text())
     method = info.get("method")
-    if method not in METHODS:
-        raise ValueError(f"{path}: unknown method {method!r}")
-    return METHODS[method]._from_folder(path, info)
+    if method not in registry:
+        raise ValueError(f"{path}: unknown {kind} {method!r}")
+    return registry[method]._from_folder(path, info)
+
+
+def load_estimator(path) -> ZooEstimator:
+    """Load a folder written by :meth:`ZooEstimator.save` (TensorFlow only for ``cnn``)."""
+    return load_registered(path, METHODS, is_folder=is_zoo_folder,
+                           missing="missing (not an estimator-zoo folder)")
 
 
 def evaluate_zoo(est: ZooEstimator, dataset, *, n_jobs: int = 2, frames=None) -> dict:
