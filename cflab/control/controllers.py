@@ -8,6 +8,8 @@ ceiling look-ahead and stop reasons. The interface (:class:`ForceController`) is
 * ``start(reference)`` — called once before the first tick (a controller may read the
   reference's future values: feed-forward and the period of a periodic reference);
 * ``step(t_s, f_desired_N, f_estimated_N) -> float`` — the signed duty (PWM counts);
+* ``estimate_age_s`` — set by the loop before each ``step``: the age of the frame the estimate
+  comes from (the camera's latency plus how long the host held the frame), s;
 * ``describe() -> dict`` — its settings, logged in ``ControlResult.config["controller"]``.
 
 Controllers
@@ -19,8 +21,9 @@ Controllers
     plant model (:class:`PlantModel`: insertion per newton from the local contact stiffness, on
     loading and on unloading; the motor's speed map and dead band; its lag and the link delay
     as a look-ahead ``lead_s`` on the reference). The PD then acts on the error against the
-    reference delayed by the estimate's latency (``estimate_delay_s``: the frame the loop sees
-    is that old), so it corrects the model's error instead of fighting the feed-forward.
+    reference delayed by the estimate's age (``estimate_delay_s``, by default the age the loop
+    measures for each frame: the frame the loop sees is that old), so it corrects the model's
+    error instead of fighting the feed-forward.
 ``repetitive`` (:class:`RepetitiveController`)
     ``pd_ff`` following a learned correction of its reference (repetitive control by reference
     modification) for periodic references and for the heartbeat: one memory of one period per
@@ -61,6 +64,7 @@ class ForceController:
 
     name = "?"
     period_s: float
+    estimate_age_s: float | None = None
 
     def start(self, reference: Reference | None) -> None:  # pragma: no cover - interface
         """Reset the state for a new run following ``reference``."""
@@ -226,8 +230,9 @@ class FeedForwardConfig(Validated):
     lead_s : float or None
         Look-ahead on the reference for the feed-forward (None: the model's ``lag_s``).
     estimate_delay_s : float or None
-        The PD's error is ``F_d(t − estimate_delay_s) − F_est`` (None: the camera's latency,
-        one frame, ``frame_latency_s``; 0: the plain error).
+        The PD's error is ``F_d(t − estimate_delay_s) − F_est`` (None: the estimate's frame
+        age the loop measures at each tick, ``estimate_age_s``, or the camera's latency, one
+        frame, ``frame_latency_s``, outside a loop; 0: the plain error).
     bridge_dead_band : bool
         The PD's output is read as a speed demand and added to the feed-forward's speed, and
         the sum goes through the model's inverse speed map (dead band bridged, as the
@@ -264,9 +269,15 @@ class PDFeedForwardController(PDController):
         self.model = model
         self.ff = ff or FeedForwardConfig()
         self.lead_s = self.model.lag_s if self.ff.lead_s is None else self.ff.lead_s
-        self.delay_s = (frame_latency_s if self.ff.estimate_delay_s is None
-                        else self.ff.estimate_delay_s)
+        self.frame_latency_s = float(frame_latency_s)
         self._ref: Reference | None = None
+
+    @property
+    def delay_s(self) -> float:
+        """The delay of the PD's reference now (see ``FeedForwardConfig.estimate_delay_s``)."""
+        if self.ff.estimate_delay_s is not None:
+            return self.ff.estimate_delay_s
+        return self.frame_latency_s if self.estimate_age_s is None else self.estimate_age_s
 
     def start(self, reference: Reference | None) -> None:
         super().start(reference)
@@ -308,7 +319,9 @@ class PDFeedForwardController(PDController):
 
     def describe(self) -> dict:
         return {**super().describe(), "feed_forward": asdict(self.ff), "lead_s": self.lead_s,
-                "estimate_delay_s": self.delay_s, "model": self.model.to_dict()}
+                "estimate_delay_s": (self.ff.estimate_delay_s if self.ff.estimate_delay_s
+                                     is not None else "the frame's measured age"),
+                "model": self.model.to_dict()}
 
 
 # ------------------------------------------------------------------------ repetitive
@@ -506,7 +519,6 @@ class RepetitiveController(PDFeedForwardController):
         super().__init__(pd, model, ff, **kw)
         self.rc = rc or RepetitiveConfig()
         self._q = _binomial(self.rc.q_taps)
-        self.delay_ticks = int(round(self.delay_s / self.period_s))
         self.lead_ticks = 1 if self.rc.phase_lead_ticks is None else self.rc.phase_lead_ticks
 
     def _memory(self, period_s: float) -> _Memory:
@@ -563,10 +575,15 @@ class RepetitiveController(PDFeedForwardController):
         c = sum(m.at(k_offset) for m in self.memories)
         return max(-self.rc.max_correction_N, min(self.rc.max_correction_N, c))
 
+    @property
+    def delay_ticks(self) -> int:
+        """The estimate's age in ticks (the memory's phase offset of that error)."""
+        return int(round(self.delay_s / self.period_s))
+
     def step(self, t_s: float, f_desired_N: float, f_estimated_N: float) -> float:
         _check_finite(f_desired_N, f_estimated_N)
         T = self.period_s
-        # error of the phase the estimate shows (its latency), against the true reference
+        # error of the phase the estimate shows (its age), against the true reference
         e = self._pd_error_reference(t_s, f_desired_N) - f_estimated_N
         r_pd = self._pd_error_reference(t_s, f_desired_N) + self._correction(-self.delay_ticks)
         u_pd = self._pd.update(r_pd, f_estimated_N)

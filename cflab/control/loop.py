@@ -473,6 +473,7 @@ def run_loop(rig, estimator, reference: Reference,
                           "t=%.3f s: retracting", name, f_est, predicted, safety.ceiling_N, t_rel)
                 rows.append((t_rel, f_des, f_est, f_true, 0.0))
                 break
+            ctrl.estimate_age_s = age_s  # the estimate's frame age (delay-matched controllers)
             u = ctrl.step(t_rel, f_des, f_est)
             u = float(max(-255.0, min(255.0, u)))
             if safety.max_rise_N_per_s is not None and u > 0:

@@ -422,6 +422,10 @@ class ManipulatorCamera:
         self._frozen: np.ndarray | None = None
         self._cache: tuple[int, np.ndarray] | None = None
         self._size = twin.rig_config.camera.intrinsics.image_size
+        #: Seconds the frame ``grab`` returned had been available (since its exposure plus the
+        #: camera's latency), as the bench's camera driver reports it: the loop adds it to the
+        #: latency for the frame's age at use.
+        self.last_frame_age_s: float | None = None
 
     @property
     def frame_size(self) -> tuple[int, int]:
@@ -434,6 +438,8 @@ class ManipulatorCamera:
         if self._frozen is not None:
             return self._frozen
         frame = self.twin.delivered_frame()
+        cfg = self.twin.config
+        self.last_frame_age_s = max(0.0, t - frame[1] - cfg.frame_latency_frames / cfg.camera_fps)
         if self._cache is not None and self._cache[0] == frame[0]:
             img = self._cache[1]
         else:
