@@ -118,18 +118,21 @@ def run_bench_run(estimator, experiment: str, pd, *, quick: bool = False, seed: 
 def run_bench_control(estimator, gains: dict, *, quick: bool = False, seed: int = 0,
                       manip_config: ManipulatorConfig | None = None,
                       safety: SafetyConfig | None = None, experiments=EXPERIMENTS,
-                      twin_results: dict | None = None, names=None) -> dict:
+                      twin_results: dict | None = None, names=None,
+                      firmware: str = "python") -> dict:
     """Every experiment for every ``{period_label: PDConfig}`` on the live-twin bench;
     ``twin_results`` (``{run name: ControlResult}`` on the simulated clock, e.g. from
     :func:`~cflab.experiments.force_control.run_suite` with the same seed, gains and plant)
-    saves re-running them; ``names``: run only these run names."""
+    saves re-running them; ``names``: run only these run names; ``firmware``: the bench's
+    board (``"simavr"``: the compiled sketch, see :class:`LiveTwinBench`)."""
     out = {}
     for (_label, pd), exp in itertools.product(gains.items(), experiments):
         if names is not None and run_name(exp, pd.period_s) not in names:
             continue
         ref = (twin_results or {}).get(run_name(exp, pd.period_s))
         res = run_bench_run(estimator, exp, pd, quick=quick, seed=seed,
-                            manip_config=manip_config, safety=safety, twin_result=ref)
+                            manip_config=manip_config, safety=safety, twin_result=ref,
+                            bench_kwargs={"firmware": firmware})
         out[res.name] = res
     return out
 
@@ -239,13 +242,14 @@ def soak(estimator, pd, duration_s: float = 600.0, *, seed: int = 0,
     return out
 
 
-def acquire_on_bench(out: str | Path, plan, *, seed: int = 0, overwrite: bool = False):
+def acquire_on_bench(out: str | Path, plan, *, seed: int = 0, overwrite: bool = False,
+                     firmware: str = "python"):
     """Acquire a data set through the real drivers on the live-twin bench's data-set rig
     (``plant="acquisition"``), as notebook 02 does on the hardware backend."""
     from cflab.acquisition import acquire
     from cflab.hardware.emulators.live_twin import LiveTwinBench
 
-    with LiveTwinBench(seed=seed, plant="acquisition", servos=False) as lb:
+    with LiveTwinBench(seed=seed, plant="acquisition", servos=False, firmware=firmware) as lb:
         with open_rig(lb.rig_file, backend="hardware", seed=seed) as rig:
             return acquire(rig, out, plan, seed=seed, overwrite=overwrite)
 

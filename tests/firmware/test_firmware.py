@@ -552,3 +552,26 @@ def test_unconfigured_flag_set_at_reset_cleared_by_cfg(sim_board):
         check_unconfigured_flag(raw)
     finally:
         raw.close()
+
+
+def test_acquisition_through_the_compiled_sketch_on_the_live_bench(firmware_build, tmp_path):
+    """Notebook 02 with ``FIRMWARE = "simavr"``: the data-set rig's stage follows the compiled
+    sketch's STEP/DIR pins; every sample lands, its stage position is the commanded one, and the
+    frames and the measured force follow the stage."""
+    import numpy as np
+
+    from cflab.acquisition import AcquisitionPlan
+    from cflab.dataset import load_dataset
+    from cflab.experiments.bench_control import acquire_on_bench
+
+    plan = AcquisitionPlan(n_samples=12, microsteps_per_sample=300)
+    acquire_on_bench(tmp_path / "ds", plan, seed=0, firmware="simavr")
+    ds = load_dataset(tmp_path / "ds")
+    t = ds.table
+    assert len(ds) == 12
+    steps = np.round(t["stage_m"].to_numpy() / t["stage_m"].iloc[0]).astype(int)
+    assert steps.tolist() == list(range(1, 13))  # 300, 600, ... micro-steps
+    f = np.hypot(ds.forces_N[:, 0], ds.forces_N[:, 1])  # the DAQ driver's (no truth on a bench)
+    assert f[-1] > f[0] + 0.05  # the stage pushed the catheter: the twin followed the pins
+    first, last = ds.read_image(0).astype(float), ds.read_image(11).astype(float)
+    assert np.mean(np.abs(last - first) > 20) > 1e-3  # and the camera saw it

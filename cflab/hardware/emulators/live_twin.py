@@ -391,10 +391,15 @@ def _acquisition_main(cmd, frames_address, shared, manip: ManipulatorConfig,
     from cflab.hardware.emulators.uno import EmulatedBoard
     from cflab.sim.twin import UniplanarTwin
 
-    if firmware != "python":
-        raise ValueError("the acquisition plant runs on the Python board only")
     tw = UniplanarTwin(rig_config, seed)
-    board = EmulatedBoard()
+    if firmware == "python":
+        board, service = EmulatedBoard(), None
+    elif firmware == "simavr":  # the compiled sketch: its STEP/DIR pins move the stage
+        workdir = Path(tempfile.mkdtemp(prefix="cflab_livebench_fw_"))
+        board = _SimavrFirmware(workdir, lambda duty: None)  # no insertion motor on this rig
+        service = board.service
+    else:
+        raise ValueError(f"firmware must be 'python' or 'simavr', got {firmware!r}")
     frames_out = Client(frames_address, authkey=_AUTHKEY[0])
     shared = _Shared(shared)
     lock = threading.Lock()
@@ -408,6 +413,8 @@ def _acquisition_main(cmd, frames_address, shared, manip: ManipulatorConfig,
         sent_k = -1
         while not stop.is_set():
             time.sleep(0.002)
+            if service is not None:
+                service()
             target = board.physical_position_steps
             with lock:
                 while tw.stage.position_steps != target:
@@ -440,16 +447,25 @@ def _acquisition_main(cmd, frames_address, shared, manip: ManipulatorConfig,
         sel = t >= float(since)
         return t[sel], f[sel]
 
+    def fault(what):
+        if service is not None:
+            return lambda *a: ValueError(f"{what}: not available with the simavr firmware")
+        return lambda *a: (board.unplug() if what == "unplug" else board.reset(float(a[0]))
+                           ) or True
+
     try:
         _serve_commands(cmd, {"truth": truth, "applied": lambda since: [],
-                              "unplug": lambda: board.unplug() or True,
-                              "reset": lambda boot_s: board.reset(float(boot_s)) or True,
+                              "unplug": fault("unplug"), "reset": fault("reset"),
                               "board": lambda: _board_state(board, firmware)})
     finally:
         stop.set()
         th.join(timeout=2.0)
         board.close()
         shared.close()
+        if service is not None:
+            import shutil
+
+            shutil.rmtree(workdir, ignore_errors=True)
 
 
 # ============================================================================ camera process
@@ -565,7 +581,7 @@ class LiveTwinBench:
         The board: :class:`~cflab.hardware.emulators.uno.EmulatedBoard` in the plant process,
         or the compiled sketch in simavr (built on start; needs the firmware tools, see
         :func:`firmware_available`), whose pins then drive the twin (its heartbeat stepper's
-        steps move the surface directly). The fault injections ``unplug``/``reset_firmware``
+        steps move the surface directly; on the data-set rig, its stage pulses move the stage). The fault injections ``unplug``/``reset_firmware``
         need the Python board.
 
     Attributes
