@@ -581,7 +581,8 @@ class LiveTwinBench:
         The board: :class:`~cflab.hardware.emulators.uno.EmulatedBoard` in the plant process,
         or the compiled sketch in simavr (built on start; needs the firmware tools, see
         :func:`firmware_available`), whose pins then drive the twin (its heartbeat stepper's
-        steps move the surface directly; on the data-set rig, its stage pulses move the stage). The fault injections ``unplug``/``reset_firmware``
+        steps move the surface directly; on the data-set rig, its stage pulses move the
+        stage). The fault injections ``unplug``/``reset_firmware``
         need the Python board.
 
     Attributes
