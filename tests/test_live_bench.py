@@ -177,10 +177,10 @@ def test_fault_firmware_reset_longer_than_the_retry_window(estimator):
 @pytest.mark.slow
 def test_fault_firmware_reset_mid_run(estimator):
     """A reset whose boot (~1 s, optiboot's wait) ends within the host's retry window: a retry
-    may land after the boot and pass as a slow reply, but the next keep-alive PING carries the
-    firmware's 'unconfigured' flag (set at reset, cleared only by CFG), so the link declares
-    itself inconsistent and the loop stops with ``link_lost``. (Before the flag this was a
-    known gap, an xfail.)"""
+    may land after the boot and pass as a slow reply, but the link then checks the board (a
+    reply after a silence; and every keep-alive PING) and finds the firmware's 'unconfigured'
+    flag (set at reset, cleared only by CFG), so it declares itself inconsistent and the loop
+    stops with ``link_lost``. (Before the flag this was a known gap, an xfail.)"""
     res = _fault_run(estimator, 1.5, lambda lb: lb.reset_firmware(1.0))
     assert res.metrics["board_after"]["resets"] == 1
     assert np.nanmax(res.truth_f_N) <= CEILING_N + 0.02

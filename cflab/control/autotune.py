@@ -91,6 +91,7 @@ class _BackOff(ForceController):
         self.inner.start(reference)
 
     def step(self, t_s: float, f_desired_N: float, f_estimated_N: float) -> float:
+        self.inner.estimate_age_s = self.estimate_age_s  # the loop sets it on this one
         duty = self.inner.step(t_s, f_desired_N, f_estimated_N)  # keeps the inner state going
         return 0.0 if f_estimated_N <= BACKOFF_FREE_N else min(0.0, duty)
 

@@ -584,8 +584,10 @@ class RepetitiveController(PDFeedForwardController):
         _check_finite(f_desired_N, f_estimated_N)
         T = self.period_s
         # error of the phase the estimate shows (its age), against the true reference
-        e = self._pd_error_reference(t_s, f_desired_N) - f_estimated_N
-        r_pd = self._pd_error_reference(t_s, f_desired_N) + self._correction(-self.delay_ticks)
+        r_seen = self._pd_error_reference(t_s, f_desired_N)
+        delay_ticks = self.delay_ticks
+        e = r_seen - f_estimated_N
+        r_pd = r_seen + self._correction(-delay_ticks)
         u_pd = self._pd.update(r_pd, f_estimated_N)
         # feed-forward of the modified reference: r's analytic rate plus the correction's
         f_ff, rate = 0.0, 0.0
@@ -609,12 +611,11 @@ class RepetitiveController(PDFeedForwardController):
         # the disturbance's period is estimated from every tick's error (the heartbeat beats
         # during the sine's approach too), transients beyond the learning limit left out; the
         # disturbance memory's own correction is added back (refine_every_s)
-        d = e + (self._disturbance.at(-self.delay_ticks) if self._disturbance is not None
-                 else 0.0)
+        d = e + (self._disturbance.at(-delay_ticks) if self._disturbance is not None else 0.0)
         self._errors.append(d if abs(e) < self.rc.learn_error_limit_N else np.nan)
         self._maybe_estimate_period()
         for m in self.memories:
-            m.learn(e, self.delay_ticks + self.lead_ticks,
+            m.learn(e, delay_ticks + self.lead_ticks,
                     learn_dist if m is self._disturbance else learn)
         self._k += 1
         self.last_correction_N = self._correction(0)

@@ -173,6 +173,7 @@ class HybridController(ForceController):
             u = min(c.approach_pwm, max(c.creep_pwm, c.approach_gain_pwm_per_m
                                         * (self.insertion_goal - self._x_m)))
         else:
+            self.inner.estimate_age_s = self.estimate_age_s  # the loop sets it on this one
             u = self.inner.step(t_s - self._t_switch, f_desired_N, f_estimated_N)
         self.log.append({"t_s": t_s, "phase": self.phase, "tip_error_m": err,
                          "insertion_est_m": self._x_m, "f_tared_N": f_estimated_N})

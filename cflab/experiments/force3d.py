@@ -270,17 +270,16 @@ def run_force3d(paths: dict, *, seed: int = 0, methods=METHOD_ORDER, params: dic
         res = Parallel(n_jobs=workers)(
             delayed(_run_look)(lk, paths[lk], seed, tuple(methods), params, n_latency,
                                1 if workers > 1 else n_jobs, save_dir) for lk in looks)
-        for lk, (rows, *_, lat_idx) in zip(looks, res):
+        for lk, (rows, preds, truth, labels, example, lat_idx) in zip(looks, res):
             ds = load_dataset(paths[lk])
             imgs = [ds.read_image(int(i)) for i in lat_idx]
             imgs2 = [ds.read_image(int(i), view=2) for i in lat_idx]
             for r in rows:
                 est = load_biplane_estimator(Path(save_dir) / lk / r["method"])
                 r["latency_ms_per_frame"] = _latency_ms(est, imgs, imgs2, n_latency)
-    for lk, (rows, preds, truth, labels, example, _) in zip(looks, res):
-        out.rows.extend(rows)
-        out.predictions.update({(lk, m): p for m, p in preds.items()})
-        out.truth[lk], out.labels[lk], out.examples[lk] = truth, labels, example
+            out.rows.extend(rows)
+            out.predictions.update({(lk, m): p for m, p in preds.items()})
+            out.truth[lk], out.labels[lk], out.examples[lk] = truth, labels, example
     return out
 
 

@@ -115,6 +115,7 @@ class SerialLink:
         self._keepalive_stop = threading.Event()
         self._keepalive_thread: threading.Thread | None = None
         self._inconsistent = ""  # why the link was declared inconsistent ("" while it is not)
+        self._configured = False  # open() sent CFG: the 'unconfigured' flag now means a reset
         self.hello: tuple[int, ...] = ()
         self.stage = SerialStage(self)
         self.motor = SerialMotor(self)
@@ -180,7 +181,7 @@ class SerialLink:
         sc = self.stage_config
         self.request("CFG", *self.limits_steps, max(1, round(sc.step_rate_hz)),
                      round(sc.settle_s * 1000), self.config.watchdog_ms)
-        self._configured = True  # from now on, the 'unconfigured' flag means a reset
+        self._configured = True
         log.info("%s: cflab board protocol %d, stage at %d micro-steps", self.config.port,
                  fields[0], self._position)
 
@@ -315,7 +316,7 @@ class SerialLink:
                             log.debug("%s: %s -> %s (attempt %d, %.1f ms)", self.config.port,
                                       text, raw[:-1].decode("ascii", "replace"), attempt + 1,
                                       1e3 * (time.perf_counter() - t0))
-                            if silent and cmd != "PING" and getattr(self, "_configured", False):
+                            if silent and cmd != "PING" and self._configured:
                                 # answered after a silence: was the board reset meanwhile?
                                 self._check_not_reset(f"{text} answered after a silence")
                             return rep
@@ -347,13 +348,17 @@ class SerialLink:
             raise LinkLostError(f"{self.config.port}: {text}: {why} after {retries + 1} attempt(s)")
 
     def _check_not_reset(self, context: str) -> None:
-        """PING; a set 'unconfigured' flag (the board was reset since :meth:`open` configured
+        """PING and :meth:`_refuse_if_reset` (a reply that followed a silence)."""
+        pos, _pwm, flags = self._reply_ints(self.request("PING"), "PING", 3)
+        self._refuse_if_reset(pos, flags, f"{context}; ")
+
+    def _refuse_if_reset(self, pos: int, flags: int, context: str = "") -> None:
+        """A set 'unconfigured' PING flag (the board was reset since :meth:`open` configured
         it) declares the link inconsistent (:class:`LinkInconsistentError`)."""
-        vals = self._reply_ints(self.request("PING"), "PING", 3)
-        if vals[2] & P.FLAG_UNCONFIGURED:
+        if flags & P.FLAG_UNCONFIGURED:
             self._declare_inconsistent(
-                f"the board was reset since it was configured ({context}; PING flag "
-                f"'unconfigured': power-on defaults, position counter {vals[0]} instead of "
+                f"the board was reset since it was configured ({context}PING flag "
+                f"'unconfigured': power-on defaults, position counter {pos} instead of "
                 f"{self._position})")
 
     def ping(self, *, timeout_s: float | None = None) -> tuple[int, int, int]:
@@ -376,10 +381,7 @@ class SerialLink:
             if not (lo <= pos <= hi and abs(pwm) <= P.PWM_MAX and 0 <= flags <= P.PING_FLAGS_MAX):
                 self._declare_inconsistent(f"PING reply {vals} is out of range (position within "
                                            f"[{lo}, {hi}], duty within ±{P.PWM_MAX})")
-            if flags & P.FLAG_UNCONFIGURED:
-                self._declare_inconsistent(
-                    "the board was reset since it was configured (PING flag 'unconfigured': "
-                    f"power-on defaults, position counter {pos} instead of {self._position})")
+            self._refuse_if_reset(pos, flags)
             self._position = pos
             if pwm != self.motor.pwm:
                 log.info("%s: the board's duty is %d (host had %d%s)", self.config.port, pwm,

@@ -133,16 +133,14 @@ class _SimavrFirmware:
     STEP (D2) rising edges with DIR (D3), and the heartbeat stepper's STEP (D8) with DIR (D9).
     """
 
-    def __init__(self, workdir: Path, on_pwm) -> None:
+    def __init__(self, on_pwm) -> None:
         from cflab.hardware.emulators.simavr_board import SimBoard, build_firmware
 
-        build_dir = workdir / "firmware-build"
-        if build_dir.exists():
-            import shutil
-
-            shutil.rmtree(build_dir)
+        # its own work folder (the build and the bridge's files), removed by close()
+        self.workdir = Path(tempfile.mkdtemp(prefix="cflab_livebench_fw_"))
+        build_dir = self.workdir / "firmware-build"
         build_dir.mkdir(parents=True)
-        self.sim = SimBoard(build_firmware(build_dir), workdir, speed=1.0)
+        self.sim = SimBoard(build_firmware(build_dir), self.workdir, speed=1.0)
         self.port = self.sim.port
         self.on_pwm = on_pwm
         self._regs: dict[str, int] = {}
@@ -183,7 +181,35 @@ class _SimavrFirmware:
     physical_position_steps = position_steps
 
     def close(self) -> None:
+        import shutil
+
         self.sim.close()
+        shutil.rmtree(self.workdir, ignore_errors=True)
+
+
+def _open_board(firmware: str, on_pwm=None, heartbeat_on=None):
+    """The plant's board: the Python :class:`EmulatedBoard` or the compiled sketch in simavr
+    (:class:`_SimavrFirmware`, whose ``service`` follows its pins)."""
+    from cflab.hardware.emulators.uno import EmulatedBoard
+
+    if firmware == "python":
+        return EmulatedBoard(on_pwm=on_pwm, heartbeat_on=heartbeat_on)
+    if firmware == "simavr":
+        return _SimavrFirmware(on_pwm if on_pwm is not None else (lambda duty: None))
+    raise ValueError(f"firmware must be 'python' or 'simavr', got {firmware!r}")
+
+
+def _board_commands(board, firmware: str) -> dict:
+    """The plant process's board commands: ``unplug``, ``reset`` (fault injection, Python board
+    only) and ``board`` (its state)."""
+    def fault(what):
+        if firmware != "python":
+            return lambda *a: ValueError(f"{what}: not available with the simavr firmware")
+        return lambda *a: (board.unplug() if what == "unplug" else board.reset(float(a[0]))
+                           ) or True
+
+    return {"unplug": fault("unplug"), "reset": fault("reset"),
+            "board": lambda: _board_state(board, firmware)}
 
 
 class _BenchServos:
@@ -224,7 +250,6 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
     """Entry of the plant process (see the module notes)."""
     if plant == "acquisition":
         return _acquisition_main(cmd, frames_address, shared, manip, rig_config, seed, firmware)
-    from cflab.hardware.emulators.uno import EmulatedBoard
     from cflab.sim.manipulator import ManipulatorTwin, TwinHeartbeat
 
     spatial = plant == "manipulator3d"
@@ -264,15 +289,8 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
             else:
                 hb.stop()
 
-    if firmware == "python":
-        board = EmulatedBoard(on_pwm=on_pwm, heartbeat_on=heartbeat_on)
-        service = None
-    elif firmware == "simavr":
-        workdir = Path(tempfile.mkdtemp(prefix="cflab_livebench_fw_"))
-        board = _SimavrFirmware(workdir, on_pwm)
-        service = board.service
-    else:
-        raise ValueError(f"firmware must be 'python' or 'simavr', got {firmware!r}")
+    board = _open_board(firmware, on_pwm, heartbeat_on)
+    service = getattr(board, "service", None)  # simavr: follow the firmware's pins
     frames_out = Client(frames_address, authkey=_AUTHKEY[0])
     sent_k = [-1]
 
@@ -330,12 +348,6 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
         with lock:
             return [a for a in applied if a[0] >= float(since)]
 
-    def fault(what):
-        if service is not None:
-            return lambda *a: ValueError(f"{what}: not available with the simavr firmware")
-        return lambda *a: (board.unplug() if what == "unplug" else board.reset(float(a[0]))
-                           ) or True
-
     def servo_truth():
         with lock:
             return {"roll_rad": float(tw.roll_rad), "knob_rad": float(tw.knob_rad)} \
@@ -343,9 +355,7 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
 
     try:
         _serve_commands(cmd, {"truth": truth, "applied": applied_since,
-                              "unplug": fault("unplug"), "reset": fault("reset"),
-                              "board": lambda: _board_state(board, firmware),
-                              "servos": servo_truth})
+                              "servos": servo_truth, **_board_commands(board, firmware)})
     finally:
         stop.set()
         th.join(timeout=2.0)
@@ -353,10 +363,6 @@ def _plant_main(cmd, frames_address, shared, manip: ManipulatorConfig, rig_confi
             servos.close()
         board.close()
         shared.close()
-        if firmware == "simavr":
-            import shutil
-
-            shutil.rmtree(workdir, ignore_errors=True)
 
 
 def _board_state(board, firmware: str) -> dict:
@@ -388,18 +394,11 @@ def _acquisition_main(cmd, frames_address, shared, manip: ManipulatorConfig,
     follows the board's stage micro-steps (intermediate positions of a move included, in
     increments of at most 15 micro-steps so the frictional contact follows the path); one
     frame state per camera period of wall time; the DAQ samples its sensor wrench."""
-    from cflab.hardware.emulators.uno import EmulatedBoard
     from cflab.sim.twin import UniplanarTwin
 
     tw = UniplanarTwin(rig_config, seed)
-    if firmware == "python":
-        board, service = EmulatedBoard(), None
-    elif firmware == "simavr":  # the compiled sketch: its STEP/DIR pins move the stage
-        workdir = Path(tempfile.mkdtemp(prefix="cflab_livebench_fw_"))
-        board = _SimavrFirmware(workdir, lambda duty: None)  # no insertion motor on this rig
-        service = board.service
-    else:
-        raise ValueError(f"firmware must be 'python' or 'simavr', got {firmware!r}")
+    board = _open_board(firmware)  # no insertion motor on this rig
+    service = getattr(board, "service", None)  # simavr: its STEP/DIR pins move the stage
     frames_out = Client(frames_address, authkey=_AUTHKEY[0])
     shared = _Shared(shared)
     lock = threading.Lock()
@@ -447,25 +446,14 @@ def _acquisition_main(cmd, frames_address, shared, manip: ManipulatorConfig,
         sel = t >= float(since)
         return t[sel], f[sel]
 
-    def fault(what):
-        if service is not None:
-            return lambda *a: ValueError(f"{what}: not available with the simavr firmware")
-        return lambda *a: (board.unplug() if what == "unplug" else board.reset(float(a[0]))
-                           ) or True
-
     try:
         _serve_commands(cmd, {"truth": truth, "applied": lambda since: [],
-                              "unplug": fault("unplug"), "reset": fault("reset"),
-                              "board": lambda: _board_state(board, firmware)})
+                              **_board_commands(board, firmware)})
     finally:
         stop.set()
         th.join(timeout=2.0)
         board.close()
         shared.close()
-        if service is not None:
-            import shutil
-
-            shutil.rmtree(workdir, ignore_errors=True)
 
 
 # ============================================================================ camera process

@@ -42,6 +42,7 @@ from cflab.models.zoo.methods import (
     _jsonable,
     _ScaledNetFolder,
     _Standardiser,
+    _TracedKeras,
     _val_split,
     roi_box,
     roi_inputs,
@@ -443,7 +444,6 @@ class StereoAnnEstimator(_ScaledNetFolder, BiplaneEstimator):
         return self.ys_.inverse(self.net_(self.xs_(self.features(frames))))
 
 
-
 # ---------------------------------------------------------------------------- inverse rod
 @dataclass
 class Fit3D:
@@ -525,7 +525,7 @@ class Elastica3dEstimator(BiplaneEstimator):
 
 
 # ---------------------------------------------------------------------------- biplane CNN
-class BiplaneCnnEstimator(BiplaneEstimator):
+class BiplaneCnnEstimator(_TracedKeras, BiplaneEstimator):
     """Two-branch CNN with shared weights (Y-Net / H-Net spirit): one convolutional encoder
     (3 × [Conv 3×3 + ReLU + max-pool], 16-32-64 filters, then global average and max pooling
     of the last map) applied to each view's region of interest (the training frames'
@@ -536,6 +536,7 @@ class BiplaneCnnEstimator(BiplaneEstimator):
 
     method = "biplane_cnn"
     needs_geometry = False
+    _n_inputs = 2  # the two views (``_call(x1, x2)``)
     _param_defaults = {"input_hw": [48, 64], "epochs": 60, "batch_size": 32, "seed": 0,
                        "patience": 10, "margin_px": 16}
     _parts_one = ("centre", "small")
@@ -588,18 +589,6 @@ class BiplaneCnnEstimator(BiplaneEstimator):
         self.model_ = model
         self._traced = None
         self.n_params_ = int(model.count_params())
-
-    def _call(self, x1, x2):
-        """``model([x1, x2], training=False)`` traced once (:func:`cflab.models._keras.
-        traced_inference`: the eager call of a two-input Keras model costs tens of ms of Python
-        per frame)."""
-        fn = self.__dict__.get("_traced")
-        if fn is None:
-            from cflab.models._keras import traced_inference
-
-            hh, ww = self.params["input_hw"]
-            fn = self._traced = traced_inference(self.model_, [(hh, ww, 1)] * 2)
-        return fn(x1, x2)
 
     def _predict_frames(self, frames):
         X1, X2 = self._inputs(frames)

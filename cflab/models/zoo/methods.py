@@ -527,6 +527,23 @@ class PolySvrEstimator(ZooEstimator):
             self.ys_ = _Standardiser.from_arrays(z, "y")
 
 
+class _TracedKeras:
+    """``_call(*inputs)``: ``model_(inputs, training=False)`` traced once
+    (:func:`cflab.models._keras.traced_inference`; the eager call of a small Keras model costs
+    10–16 ms of Python per frame), for ``_n_inputs`` inputs of ``params["input_hw"]`` × 1."""
+
+    _n_inputs = 1
+
+    def _call(self, *xs):
+        fn = self.__dict__.get("_traced")
+        if fn is None:
+            from cflab.models._keras import traced_inference
+
+            hh, ww = self.params["input_hw"]
+            fn = self._traced = traced_inference(self.model_, [(hh, ww, 1)] * self._n_inputs)
+        return fn(*xs)
+
+
 class _ScaledNetFolder:
     """Save/load of a numpy network ``net_`` with input/output standardisers ``xs_``/``ys_``
     (``weights.npz`` and ``scaler.npz`` in the estimator folder; no pickle)."""
@@ -577,7 +594,6 @@ class BezierAnnEstimator(_ScaledNetFolder, ZooEstimator):
         X = np.asarray([_bezier_features(*shaft_points(c, self.geometry), self.geometry.length_m,
                                          self.params["degree"]) for c in frames.centre])
         return self.ys_.inverse(self.net_(self.xs_(X)))
-
 
 
 # ---------------------------------------------------------------------------- physics
@@ -745,7 +761,7 @@ class ElasticaResidualEstimator(ZooEstimator):
             phys._fit(frames, y, None)
         self.ei_factor_, self.pose_ = phys.ei_factor_, phys.pose_
         self.n_params_ = phys.n_params_
-        self.X_, self._x2 = np.zeros((0, 1)), None
+        self.X_ = np.zeros((0, 1))
         if len(y) < 5:
             return
         F, X = self._inputs(frames, phys)
@@ -766,7 +782,7 @@ class ElasticaResidualEstimator(ZooEstimator):
                     best = (err, g, a)
         _, g, a = best
         self.gamma_, self.alpha_ = g / Z.shape[1] * 10, a
-        self.X_ = Z
+        self.X_, self._x2 = Z, (Z * Z).sum(1)  # the kernel's training-row norms, once
         self.coef_ = np.linalg.solve(_rbf(Z, Z, self.gamma_) + a * np.eye(len(y)), R)
         self.n_params_ += int(self.coef_.size)
         self.meta.update(krr_alpha=a, krr_gamma=self.gamma_)
@@ -776,10 +792,7 @@ class ElasticaResidualEstimator(ZooEstimator):
         if len(self.X_) == 0:
             return phys._predict_frames(frames)
         F, X = self._inputs(frames, phys)
-        b2 = self.__dict__.get("_x2")
-        if b2 is None:  # reset by _fit and _load
-            b2 = self._x2 = (self.X_ * self.X_).sum(1)
-        return F + _rbf(self.xs_(X), self.X_, self.gamma_, b2) @ self.coef_
+        return F + _rbf(self.xs_(X), self.X_, self.gamma_, self._x2) @ self.coef_
 
     def _save(self, path):
         arrays = {"ei_factor": np.array(self.ei_factor_), "pose": self.pose_, "X": self.X_}
@@ -790,7 +803,7 @@ class ElasticaResidualEstimator(ZooEstimator):
     def _load(self, path):
         with np.load(path / "residual.npz", allow_pickle=False) as z:
             self.ei_factor_, self.pose_, self.X_ = float(z["ei_factor"]), z["pose"], z["X"]
-            self._x2 = None
+            self._x2 = (self.X_ * self.X_).sum(1)
             if len(self.X_):
                 self.coef_, self.gamma_ = z["coef"], float(z["gamma"])
                 self.xs_ = _Standardiser.from_arrays(z, "x")
@@ -820,7 +833,7 @@ def roi_inputs(small, roi, input_hw):
     return (np.asarray(crops, np.float32)[..., None] / 255.0 - 0.5)
 
 
-class CnnEstimator(ZooEstimator):
+class CnnEstimator(_TracedKeras, ZooEstimator):
     """A small Keras CNN on the region of interest around the shaft (the training frames'
     centreline bounding box plus a margin, cropped from the 4×-down-sampled frame and resized to
     ``input_hw``). Inference calls ``model(x)`` (not ``predict``)."""
@@ -872,17 +885,6 @@ class CnnEstimator(ZooEstimator):
         self.model_ = model
         self._traced = None
         self.n_params_ = int(model.count_params())
-
-    def _call(self, x):
-        """``model(x, training=False)`` traced once (:func:`cflab.models._keras.
-        traced_inference`): the eager call cost 10–16 ms per frame, over the 10 ms target."""
-        fn = self.__dict__.get("_traced")
-        if fn is None:
-            from cflab.models._keras import traced_inference
-
-            hh, ww = self.params["input_hw"]
-            fn = self._traced = traced_inference(self.model_, [(hh, ww, 1)])
-        return fn(x)
 
     def _predict_frames(self, frames):
         X = self._inputs(frames)
