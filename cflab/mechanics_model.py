@@ -10,8 +10,11 @@ Model (same as the twin's): planar inextensible elastica of length ``L`` clamped
 with tangent +x, bending moment ``M = EI·κ·(1 + a|κ|)`` (``a = stiffening_m``), dead tip force
 ``F = (fx, fy)``. Along the rod ``M(s) = (r(L) − r(s)) × F`` so
 
-    θ' = κ(M),   M' = fx·sinθ − fy·cosθ,   x' = cosθ,   y' = sinθ,
-    θ(0) = 0,    M(L) = 0 (free tip).
+    θ' = κ0 + κ(M),   M' = fx·sinθ − fy·cosθ,   x' = cosθ,   y' = sinθ,
+    θ(0) = 0,    M(L) = 0 (free tip),
+
+with ``κ0`` the shaft's natural curvature (0 for a straight shaft; a knob-deflected shaft is an
+arc, the 3D twin's pre-bend model ``M = M(κ − κ0)``).
 
 **Shooting** on the base moment ``m0 = M(0)``: fixed-step RK4 (``n_steps`` steps) from the
 clamp, Newton on ``M(L) = 0`` with the exact derivative from the variational equations, load
@@ -50,12 +53,12 @@ def _kappa(m, ei, a):
 
 
 @numba.njit(cache=True)
-def _rhs(st, fx, fy, ei, a, out):
+def _rhs(st, fx, fy, ei, a, k0, out):
     # st: 0 θ, 1 M, 2 x, 3 y, then for q in (m0, fx, fy): δθ, δM, δx, δy at 4 + 4q
     th, m = st[0], st[1]
     c, s = math.cos(th), math.sin(th)
     k, dk = _kappa(m, ei, a)
-    out[0] = k
+    out[0] = k0 + k
     out[1] = fx * s - fy * c
     out[2] = c
     out[3] = s
@@ -74,7 +77,7 @@ def _rhs(st, fx, fy, ei, a, out):
 
 
 @numba.njit(cache=True)
-def _integrate(m0, fx, fy, length, ei, a, n, nodes, sens):
+def _integrate(m0, fx, fy, length, ei, a, k0, n, nodes, sens):
     """RK4 from the clamp; fills nodes (n+1, 3: x, y, θ) and sens (n+1, 3 params, 3: x, y, θ).
 
     Returns (M(L), dM(L)/dm0, dM(L)/dfx, dM(L)/dfy).
@@ -96,16 +99,16 @@ def _integrate(m0, fx, fy, length, ei, a, n, nodes, sens):
     nodes[0, 1] = 0.0
     nodes[0, 2] = 0.0
     for i in range(n):
-        _rhs(st, fx, fy, ei, a, k1)
+        _rhs(st, fx, fy, ei, a, k0, k1)
         for j in range(16):
             tmp[j] = st[j] + 0.5 * h * k1[j]
-        _rhs(tmp, fx, fy, ei, a, k2)
+        _rhs(tmp, fx, fy, ei, a, k0, k2)
         for j in range(16):
             tmp[j] = st[j] + 0.5 * h * k2[j]
-        _rhs(tmp, fx, fy, ei, a, k3)
+        _rhs(tmp, fx, fy, ei, a, k0, k3)
         for j in range(16):
             tmp[j] = st[j] + h * k3[j]
-        _rhs(tmp, fx, fy, ei, a, k4)
+        _rhs(tmp, fx, fy, ei, a, k0, k4)
         for j in range(16):
             st[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
         nodes[i + 1, 0] = st[2]
@@ -120,10 +123,10 @@ def _integrate(m0, fx, fy, length, ei, a, n, nodes, sens):
 
 
 @numba.njit(cache=True)
-def _newton(m0, fx, fy, length, ei, a, n, nodes, sens, tol, max_iter):
+def _newton(m0, fx, fy, length, ei, a, k0, n, nodes, sens, tol, max_iter):
     """Newton on M(L) = 0 from ``m0``; returns (m0, converged, dML/dm0, dML/dfx, dML/dfy)."""
     scale = math.hypot(fx, fy) * length + 1e-300
-    ml, d0, dfx, dfy = _integrate(m0, fx, fy, length, ei, a, n, nodes, sens)
+    ml, d0, dfx, dfy = _integrate(m0, fx, fy, length, ei, a, k0, n, nodes, sens)
     for _ in range(max_iter):
         if abs(ml) <= tol * scale:
             return m0, True, d0, dfx, dfy
@@ -134,28 +137,26 @@ def _newton(m0, fx, fy, length, ei, a, n, nodes, sens, tol, max_iter):
         if abs(step) > cap:
             step = cap if step > 0 else -cap
         m_new = m0 + step
-        ml_new, d0n, dfxn, dfyn = _integrate(m_new, fx, fy, length, ei, a, n, nodes, sens)
+        ml_new, d0n, dfxn, dfyn = _integrate(m_new, fx, fy, length, ei, a, k0, n, nodes, sens)
         halve = 0
         while (not math.isfinite(ml_new) or abs(ml_new) > abs(ml)) and halve < 20:
             step *= 0.5
             m_new = m0 + step
-            ml_new, d0n, dfxn, dfyn = _integrate(m_new, fx, fy, length, ei, a, n, nodes, sens)
+            ml_new, d0n, dfxn, dfyn = _integrate(m_new, fx, fy, length, ei, a, k0, n, nodes, sens)
             halve += 1
         m0, ml, d0, dfx, dfy = m_new, ml_new, d0n, dfxn, dfyn
     return m0, abs(ml) <= tol * scale, d0, dfx, dfy
 
 
 @numba.njit(cache=True)
-def _solve(fx, fy, length, ei, a, n, m0_guess, use_guess, nodes, sens, tol):
+def _solve(fx, fy, length, ei, a, k0, n, m0_guess, use_guess, nodes, sens, tol):
     if fx == 0.0 and fy == 0.0:
-        for i in range(n + 1):
-            nodes[i, 0] = length * i / n
-            nodes[i, 1] = 0.0
-            nodes[i, 2] = 0.0
-        _integrate(0.0, 0.0, 0.0, length, ei, a, n, nodes, sens)
-        return 0.0, True, 1.0, 0.0, length
+        # unloaded: the natural shape (a straight rod, or an arc of curvature k0), M ≡ 0; the
+        # sensitivities are the variational equations' at F = 0
+        _ml, d0, dfx, dfy = _integrate(0.0, 0.0, 0.0, length, ei, a, k0, n, nodes, sens)
+        return 0.0, True, d0, dfx, dfy
     m0 = m0_guess if use_guess else fy * length  # small-deflection guess
-    m0, ok, d0, dfx, dfy = _newton(m0, fx, fy, length, ei, a, n, nodes, sens, tol, 30)
+    m0, ok, d0, dfx, dfy = _newton(m0, fx, fy, length, ei, a, k0, n, nodes, sens, tol, 30)
     if ok:
         return m0, ok, d0, dfx, dfy
     # load continuation from zero (the branch continuous from the unloaded rod)
@@ -165,7 +166,7 @@ def _solve(fx, fy, length, ei, a, n, m0_guess, use_guess, nodes, sens, tol):
     for k in range(1, k_steps + 1):
         lam = k / k_steps
         m0, ok, d0, dfx, dfy = _newton(m0 if k > 1 else fy * length * lam, fx * lam, fy * lam,
-                                       length, ei, a, n, nodes, sens, tol, 40)
+                                       length, ei, a, k0, n, nodes, sens, tol, 40)
     return m0, ok, d0, dfx, dfy
 
 
@@ -203,8 +204,8 @@ class RodShape:
 
 
 def solve_rod(length_m: float, ei_Nm2: float, tip_force_N, *, stiffening_m: float = 0.0,
-              n_steps: int = DEFAULT_STEPS, m0_guess: float | None = None,
-              tol: float = 1e-12) -> RodShape:
+              kappa0_per_m: float = 0.0, n_steps: int = DEFAULT_STEPS,
+              m0_guess: float | None = None, tol: float = 1e-12) -> RodShape:
     """Shape of the clamped elastica under a dead tip force, with its force sensitivities.
 
     No argument checks beyond ``float`` conversion (this is the inner loop of the inverse
@@ -218,6 +219,8 @@ def solve_rod(length_m: float, ei_Nm2: float, tip_force_N, *, stiffening_m: floa
         ``(fx, fy)``, N (+y bends toward +y).
     stiffening_m : float
         ``a`` in ``M = EI κ (1 + a|κ|)``.
+    kappa0_per_m : float
+        Natural (unloaded) curvature ``κ0``, 1/m: the moment bends ``κ − κ0``.
     n_steps : int
         RK4 steps (64: < 1e-5 L against the exact elastica up to F L²/EI = 5).
     m0_guess : float, optional
@@ -234,8 +237,8 @@ def solve_rod(length_m: float, ei_Nm2: float, tip_force_N, *, stiffening_m: floa
     n = int(n_steps)
     nodes = np.empty((n + 1, 3))
     sens = np.empty((n + 1, 3, 3))
-    length, ei, a = float(length_m), float(ei_Nm2), float(stiffening_m)
-    m0, ok, d0, dfx, dfy = _solve(fx, fy, length, ei, a, n,
+    length, ei, a, k0 = float(length_m), float(ei_Nm2), float(stiffening_m), float(kappa0_per_m)
+    m0, ok, d0, dfx, dfy = _solve(fx, fy, length, ei, a, k0, n,
                                   0.0 if m0_guess is None else float(m0_guess),
                                   m0_guess is not None, nodes, sens, tol)
     if not ok:
@@ -249,7 +252,7 @@ def solve_rod(length_m: float, ei_Nm2: float, tip_force_N, *, stiffening_m: floa
 
 
 def rod_shape(length_m, ei_Nm2, tip_force_N, n_points: int = 101, *, stiffening_m=0.0,
-              n_steps: int | None = None) -> np.ndarray:
+              kappa0_per_m=0.0, n_steps: int | None = None) -> np.ndarray:
     """Checked convenience wrapper: ``(n_points, 2)`` centreline nodes (m), clamp first.
 
     ``n_points − 1`` RK4 steps are used unless ``n_steps`` is given (then ``n_steps`` must be a
@@ -258,6 +261,7 @@ def rod_shape(length_m, ei_Nm2, tip_force_N, n_points: int = 101, *, stiffening_
     length_m = as_real("length_m", length_m, POSITIVE)
     ei_Nm2 = as_real("ei_Nm2", ei_Nm2, POSITIVE)
     stiffening_m = as_real("stiffening_m", stiffening_m, NONNEG)
+    kappa0_per_m = as_real("kappa0_per_m", kappa0_per_m)
     f = np.asarray(tip_force_N, dtype=float)
     if f.shape != (2,) or not np.all(np.isfinite(f)):
         raise ValueError(f"tip_force_N must be a finite 2-vector, got {tip_force_N!r}")
@@ -267,5 +271,6 @@ def rod_shape(length_m, ei_Nm2, tip_force_N, n_points: int = 101, *, stiffening_
     steps = n_steps or max(m, DEFAULT_STEPS // m * m or m)
     if steps % m:
         raise ValueError(f"n_steps={steps} must be a multiple of n_points - 1 = {m}")
-    shape = solve_rod(length_m, ei_Nm2, f, stiffening_m=stiffening_m, n_steps=steps)
+    shape = solve_rod(length_m, ei_Nm2, f, stiffening_m=stiffening_m, kappa0_per_m=kappa0_per_m,
+                      n_steps=steps)
     return shape.nodes_m[:: steps // m].copy()

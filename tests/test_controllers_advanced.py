@@ -60,3 +60,48 @@ def test_hybrid_reaches_target_and_regulates():
     assert m["position_error_m"] < 1e-3 and m["time_to_target_s"] < 3.0
     assert m["max_true_N"] <= SafetyConfig().ceiling_N + 0.02
     assert np.isfinite(m["force_rms_error_true_N"])
+
+
+def test_knob_aware_estimator_uses_the_knob_at_the_frames_exposure():
+    from cflab.control.hybrid import KnobAwareEstimator
+    from cflab.experiments.control_advanced import knob_elastica
+    from cflab.config import RigConfig
+
+    class Clock:
+        t = 0.0
+
+        def now_s(self):
+            return self.t
+
+    class Servo:
+        position_rad = 0.0
+
+    class Cam:
+        last_frame_age_s = 0.01
+
+    clock, servo = Clock(), Servo()
+    est = KnobAwareEstimator(knob_elastica(RigConfig()), PrebentKinematics(0.065, 1.0), servo,
+                             clock, Cam(), latency_s=0.09)
+    for i in range(11):  # the knob turns at 1 rad/s, sampled every 0.05 s
+        clock.t, servo.position_rad = 0.05 * i, 0.05 * i
+        k = est.knob_at_exposure_rad()
+    assert k == pytest.approx(0.5 - 0.1)  # 0.1 s old: latency plus the host's hold
+    with pytest.raises(ValueError, match="elastica"):
+        KnobAwareEstimator(object(), PrebentKinematics(0.065, 1.0), servo, clock, Cam(), 0.0)
+
+
+def test_hybrid_with_the_knob_aware_elastica_regulates_on_the_prebent_shaft():
+    """Rendered frames, the inverse elastica with the knob's pre-bend (no training), pd_ff's
+    PD at the notebook's offline gains."""
+    from cflab.experiments.control_advanced import hybrid_on_twin
+
+    inner = make_controller("pd", PDConfig(1900, 50, period_s=1 / 30))
+    res, ctrl, m = hybrid_on_twin("elastica", inner, roll_rad=0.3, knob_rad=0.15,
+                                  duration_s=6.0)
+    assert res.stop_reason == "completed" and ctrl.t_contact_s is not None
+    assert m["estimator"] == "elastica with the knob's pre-bend"
+    assert m["position_error_m"] < 1e-3 and m["time_to_target_s"] < 3.0
+    assert m["max_true_N"] <= SafetyConfig().ceiling_N + 0.02
+    assert m["force_rms_error_true_N"] <= 0.015
+    with pytest.raises(ValueError, match="trained estimator, 'elastica' or None"):
+        hybrid_on_twin("ann", inner)

@@ -58,6 +58,37 @@ def test_fast_solver_warm_start_and_zero_force():
         rod_shape(-1.0, EI, (0, 0.1))
 
 
+@pytest.mark.parametrize("k0l", [0.3, -0.5, 1.0])
+@pytest.mark.parametrize("force", FORCES)
+def test_fast_solver_with_natural_curvature_matches_the_3d_rod(force, k0l):
+    """A knob-deflected (pre-bent) shaft: the planar shooting with ``κ0`` against the twin's
+    spatial rod (a different discretisation, checked against PyElastica in
+    ``rod3d_validation``) loaded in its bending plane."""
+    from cflab.sim.mechanics.rod3d import SpatialRod
+
+    rod = SpatialRod(L, EI, stiffening_m=A, kappa0_per_m=k0l / L, n_segments=400)
+    want = rod.solve(np.array([force[0], force[1], 0.0]), warm=False).tip_m
+    got = solve_rod(L, EI, force, stiffening_m=A, kappa0_per_m=k0l / L)
+    assert np.abs(got.tip_m - want[:2]).max() < 1e-6 * L
+    unloaded = solve_rod(L, EI, (0.0, 0.0), kappa0_per_m=k0l / L).tip_m
+    arc = np.array([np.sin(k0l), 1.0 - np.cos(k0l)]) * L / k0l  # exact circular arc
+    assert np.abs(unloaded - arc).max() < 1e-9 * L
+
+
+@pytest.mark.parametrize("k0l", [0.0, 0.4])
+def test_fast_solver_sensitivities_at_zero_force(k0l):
+    """The unloaded branch returns the variational equations' derivatives (the sign of
+    ``dM(L)/dfy`` was once hard-coded wrong there)."""
+    s = solve_rod(L, EI, (0.0, 0.0), stiffening_m=A, kappa0_per_m=k0l / L)
+    for p in range(2):
+        d = np.zeros(2)
+        d[p] = 1e-7
+        fd = (solve_rod(L, EI, d, stiffening_m=A, kappa0_per_m=k0l / L).nodes_m
+              - solve_rod(L, EI, -d, stiffening_m=A, kappa0_per_m=k0l / L).nodes_m) / 2e-7
+        # against the compliance scale L³/EI (fx on a straight shaft moves nothing: fd = 0)
+        assert np.abs(fd - s.dnodes_dF[:, :, p]).max() < 1e-6 * L ** 3 / EI
+
+
 # ---------------------------------------------------------------------------- inverse
 @pytest.mark.parametrize("force", FORCES)
 def test_inverse_elastica_recovers_exact_shapes_to_1mN(force):
@@ -71,6 +102,22 @@ def test_inverse_elastica_recovers_exact_shapes_to_1mN(force):
     assert fit.ok
     assert np.abs(fit.force_N - force).max() <= 1e-3
     assert np.all(fit.std_shape_N > 0) and abs(fit.corr_shape) <= 1
+
+
+@pytest.mark.parametrize("force", FORCES[:4])
+def test_inverse_elastica_with_natural_curvature_recovers_the_3d_rods_force(force):
+    """Pre-bent shaft (κ0 L = 0.35): the inverse fit with the known ``κ0`` reads the force of
+    the spatial rod's shape; the straight-shaft fit misreads the pre-bend as a load."""
+    from cflab.sim.mechanics.rod3d import SpatialRod
+
+    k0 = 0.35 / L
+    rod = SpatialRod(L, EI, stiffening_m=A, kappa0_per_m=k0, n_segments=320)
+    dense = rod.solve(np.array([force[0], force[1], 0.0]), warm=False).centreline_m[:, :2]
+    pts, tip = dense[::4][2:-1], dense[-1]
+    fit = InverseElastica(L, EI, A, 0.0, kappa0_per_m=k0).fit(pts, tip)
+    assert fit.ok and np.abs(fit.force_N - force).max() <= 1e-3
+    straight = InverseElastica(L, EI, A, 0.0).fit(pts, tip)
+    assert np.abs(straight.force_N - force).max() > 0.02
 
 
 def test_inverse_elastica_uncertainty_says_fx_is_weaker():

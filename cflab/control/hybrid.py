@@ -37,7 +37,8 @@ from cflab.control.controllers import ForceController
 from cflab.control.identification import MotorSpec
 from cflab.control.references import Reference
 
-__all__ = ["PrebentKinematics", "HybridConfig", "HybridController", "roll_of_pose"]
+__all__ = ["PrebentKinematics", "HybridConfig", "HybridController", "KnobAwareEstimator",
+           "roll_of_pose"]
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,10 @@ class PrebentKinematics:
 
     length_m: float
     knob_tip_angle_per_rad: float = 1.0
+
+    def kappa0_per_m(self, knob_rad: float) -> float:
+        """Natural curvature (1/m) of the distal shaft at this knob angle (a uniform arc)."""
+        return self.knob_tip_angle_per_rad * float(knob_rad) / self.length_m
 
     def tip_in_plane_m(self, knob_rad: float, insertion_m: float = 0.0) -> np.ndarray:
         """Tip of the unloaded arc in the bending plane (shaft axis x, lateral y), m."""
@@ -186,6 +191,60 @@ class HybridController(ForceController):
         return {"name": self.name, "inner": self.inner.describe(),
                 "target_m": self.target_m.tolist(), "roll_goal_rad": self.roll_goal,
                 "knob_goal_rad": self.knob_goal, "config": self.config.__dict__}
+
+
+class KnobAwareEstimator:
+    """A loop estimator for a knob-deflected shaft: an inverse-elastica zoo estimator
+    (:class:`cflab.models.zoo.methods.ElasticaEstimator`) whose natural curvature is the
+    knob's at the frame's exposure (:meth:`PrebentKinematics.kappa0_per_m`).
+
+    A straight-shaft estimator (the thesis's, trained with the knob neutral) reads a pre-bent
+    shaft as a loaded one; a tare removes that offset but not the changed stiffness of the
+    bent shape (issue 17's hybrid run: 0.18 N true at a tared 0.2 N). The elastica with the
+    knob's ``κ0`` models the pre-bend itself. Its inputs are rig data: the shaft's length and
+    EI (the estimator's geometry) and the knob's tip angle per radian (a free-space knob
+    sweep, notebook 07) — on the twin these are the numbers the twin is built from, so its
+    accuracy there holds partly by construction.
+
+    The frame is older than the servo's present position: each call records ``(clock,
+    knob position)`` and uses the knob interpolated at ``now − (latency_s +
+    camera.last_frame_age_s)`` (the loop's frame age). Measured without it: a present-position
+    ``κ0`` against a lagging frame reads 3 N at 0.05 rad into a 0.15 rad turn, and a fixed
+    goal ``κ0`` on the still straight shaft reads 3 N too (a pre-curved rod is straightened
+    by tension: the straight image is explained by a large axial pull). Both trip the ceiling.
+
+    ``predict(image) -> (fx_N, fy_N)``; refusals are the zoo estimator's (no catheter, frame
+    size). The inverse solver (its start table) is rebuilt when ``κ0 L`` moves by more than
+    ``kappa0_tol`` (rad of tip angle; a Dynamixel tick is 1.5 mrad).
+    """
+
+    def __init__(self, elastica, kinematics: PrebentKinematics, knob_servo, clock, camera,
+                 latency_s: float, *, kappa0_tol: float = 1e-3, history_s: float = 2.0) -> None:
+        if getattr(elastica, "method", None) != "elastica":
+            raise ValueError("KnobAwareEstimator needs an 'elastica' zoo estimator, got "
+                             f"{type(elastica).__name__}")
+        if not (math.isfinite(float(latency_s)) and latency_s >= 0):
+            raise ValueError(f"latency_s must be finite and >= 0, got {latency_s!r}")
+        self.elastica, self.kin, self.knob_servo = elastica, kinematics, knob_servo
+        self.clock, self.camera, self.latency_s = clock, camera, float(latency_s)
+        self.kappa0_tol, self.history_s = float(kappa0_tol), float(history_s)
+        self._hist: list[tuple[float, float]] = []
+
+    def knob_at_exposure_rad(self) -> float:
+        t = float(self.clock.now_s())
+        self._hist.append((t, float(self.knob_servo.position_rad)))
+        while len(self._hist) > 2 and self._hist[1][0] < t - self.history_s:
+            self._hist.pop(0)
+        age = self.latency_s + float(getattr(self.camera, "last_frame_age_s", 0.0) or 0.0)
+        ts, ks = zip(*self._hist)
+        return float(np.interp(t - age, ts, ks))
+
+    def predict(self, image) -> np.ndarray:
+        k0 = self.kin.kappa0_per_m(self.knob_at_exposure_rad())
+        if abs(k0 - float(self.elastica.params["kappa0_per_m"])) * self.kin.length_m \
+                > self.kappa0_tol:
+            self.elastica.set_params(kappa0_per_m=k0)
+        return self.elastica.predict_one(image)
 
 
 def _shifted(ref: Reference | None, t0_s: float) -> Reference | None:

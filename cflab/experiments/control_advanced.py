@@ -38,7 +38,7 @@ from cflab.rigs import open_manipulator_rig
 
 __all__ = ["RUNS", "identify_on_twin", "run_advanced", "run_suite", "write_advanced_metrics",
            "summary_rows", "offline_tuned_gains", "autotune_on_twin", "autotune_on_bench",
-           "hybrid_on_twin", "contact_point_on_twin"]
+           "hybrid_on_twin", "contact_point_on_twin", "knob_elastica"]
 
 log = logging.getLogger(__name__)
 
@@ -325,11 +325,27 @@ def contact_point_on_twin(roll_rad: float, knob_rad: float, *, seed: int = 0,
     return np.array([px, py * math.cos(roll_rad), py * math.sin(roll_rad)])
 
 
+def knob_elastica(rig_config):
+    """The zero-training inverse-elastica zoo estimator of ``rig_config``'s catheter and
+    camera (no labels: its EI and clamp are the rig's nominal ones), for
+    :class:`~cflab.control.hybrid.KnobAwareEstimator`."""
+    from cflab.config.io import config_to_dict
+    from cflab.models.zoo import make_estimator
+    from cflab.models.zoo.geometry import RigGeometry
+
+    return make_estimator("elastica", geometry=RigGeometry.from_rig_dict(
+        config_to_dict(rig_config)), refine=False)
+
+
 def hybrid_on_twin(estimator, inner, *, roll_rad: float = 0.3, knob_rad: float = 0.15,
                    force_N: float = 0.2, duration_s: float = 8.0, seed: int = 0,
                    safety: SafetyConfig | None = None, config=None) -> tuple:
     """Hybrid position–force control on the 3D twin (camera tracking on): target = the contact
     point of ``(roll_rad, knob_rad)`` (:func:`contact_point_on_twin`), then ``force_N``.
+
+    ``estimator``: a trained (straight-shaft) estimator, tared at the pose; ``"elastica"``, the
+    inverse elastica with the knob's pre-bend (:func:`knob_elastica` through
+    :class:`~cflab.control.hybrid.KnobAwareEstimator`); or None, the truth plus 5 mN noise.
 
     Returns ``(ControlResult, HybridController, metrics dict)``; metrics are the JSON's
     ``hybrid`` object: ``position_error_m`` (true tip to target at the first true contact),
@@ -339,18 +355,28 @@ def hybrid_on_twin(estimator, inner, *, roll_rad: float = 0.3, knob_rad: float =
     ``contact_overshoot_N`` (max true |F| after the switch − ``force_N``).
     """
 
-    from cflab.control.hybrid import HybridController, PrebentKinematics
+    from cflab.control.hybrid import HybridController, KnobAwareEstimator, PrebentKinematics
     from cflab.control.identification import motor_spec_of
     from cflab.control.loop import TruthFrameEstimator
     from cflab.control.references import step_reference
 
+    if isinstance(estimator, str) and estimator != "elastica":
+        raise ValueError(f"estimator must be a trained estimator, 'elastica' or None, got "
+                         f"{estimator!r}")
     target = contact_point_on_twin(roll_rad, knob_rad, seed=seed)
     render = estimator is not None
     cfg = dataclasses.replace(ManipulatorConfig(), render=render)
     rig = open_manipulator_rig(cfg, three_d=True, seed=seed, tracking=True)
     tw = rig.twin
-    est = estimator if render else TruthFrameEstimator(0.005, seed)
     kin = PrebentKinematics(tw.rig_config.catheter.length_m, tw.imaging.knob_tip_angle_per_rad)
+    if isinstance(estimator, str) and estimator == "elastica":
+        estimator = knob_elastica(tw.rig_config)
+    if getattr(estimator, "method", None) == "elastica":  # the knob's pre-bend in its model
+        c = tw.config
+        est = KnobAwareEstimator(estimator, kin, _TwinServo(tw, "knob"), rig.clock, rig.camera,
+                                 c.frame_latency_frames / c.camera_fps)
+    else:
+        est = estimator if render else TruthFrameEstimator(0.005, seed)
     truth: list[tuple] = []
 
     def observe(t_s, phase):
@@ -384,6 +410,8 @@ def hybrid_on_twin(estimator, inner, *, roll_rad: float = 0.3, knob_rad: float =
          "target_m": target.tolist(),
          "roll_rad": roll_rad, "knob_rad": knob_rad, "force_N": force_N,
          "inner_controller": inner.name,
+         "estimator": ("elastica with the knob's pre-bend" if isinstance(est, KnobAwareEstimator)
+                       else type(est).__name__),
          "measured_tip_error_at_switch_m": ctrl.log[i_sw]["tip_error_m"]
          if i_sw is not None else None,
          "basis": "3D twin; the target is the twin's own contact point for (roll, knob) and the "

@@ -609,13 +609,15 @@ class ElasticaEstimator(ZooEstimator):
     position along the shaft it made the forces worse — 43 vs 28 mN mean MAE on the
     other-software folder at 100 labels.) With no labels it only records the geometry.
     Parameters: ``sigma_px`` (point noise, px), ``use_contact`` (the friction-cone prior when
-    the geometry names a contact face), ``refine``.
+    the geometry names a contact face), ``refine``, ``kappa0_per_m`` (the shaft's natural
+    curvature, 1/m: a knob-deflected catheter is an arc when unloaded; 0 = straight, the
+    thesis's neutral knob).
     """
 
     method = "elastica"
     needs_geometry = True
     _param_defaults = {"sigma_px": 0.15, "use_contact": False, "refine": True,
-                       "refine_frames": 100, "seed": 0}
+                       "refine_frames": 100, "seed": 0, "kappa0_per_m": 0.0}
 
     def __init__(self, geometry=None, **params):
         super().__init__(geometry, **params)
@@ -627,14 +629,15 @@ class ElasticaEstimator(ZooEstimator):
         table of starting forces)."""
         g = self.geometry
         contact = self.params["use_contact"] and g.has_contact
-        key = (id(g), g, self.ei_factor_, self.params["sigma_px"], contact)
+        k0 = float(self.params["kappa0_per_m"])
+        key = (id(g), g, self.ei_factor_, self.params["sigma_px"], contact, k0)
         cached = self.__dict__.get("_solver_cache")
         if cached is not None and cached[0] == key:
             return cached[1]
         inv = InverseElastica(g.length_m, g.ei_Nm2 * self.ei_factor_, g.stiffening_m,
                               g.tip_cap_m or 0.0, self.params["sigma_px"] * g.metres_per_px(),
                               face_angle_deg=g.face_angle_deg if contact else None,
-                              mu=g.mu if contact else None)
+                              mu=g.mu if contact else None, kappa0_per_m=k0)
         self._solver_cache = (key, inv)
         return inv
 
@@ -658,7 +661,8 @@ class ElasticaEstimator(ZooEstimator):
                                  self.geometry) for i in idx]
         g = self.geometry
         inv = InverseElastica(g.length_m, g.ei_Nm2, g.stiffening_m,
-                              sigma_m=self.params["sigma_px"] * g.metres_per_px())
+                              sigma_m=self.params["sigma_px"] * g.metres_per_px(),
+                              kappa0_per_m=float(self.params["kappa0_per_m"]))
         sigma_N = 0.003  # residual scale (a label's noise): only scales the robust loss
 
         def unpack(q):

@@ -118,8 +118,8 @@ def _residuals(nodes, dn, dth, P, T, cap, use_tip, r, J):
 
 
 @numba.njit(cache=True)
-def _forward(F0, F1, L, ei, a, n, m0, use, nodes3, sens, dn, dth):
-    m0, ok, d0, dfx, dfy = _solve(F0, F1, L, ei, a, n, m0, use, nodes3, sens, 1e-12)
+def _forward(F0, F1, L, ei, a, k0, n, m0, use, nodes3, sens, dn, dth):
+    m0, ok, d0, dfx, dfy = _solve(F0, F1, L, ei, a, k0, n, m0, use, nodes3, sens, 1e-12)
     if ok:
         _total_sens(sens, d0, dfx, dfy, dn, dth)
     return m0, ok
@@ -137,7 +137,7 @@ def _cost(r, K, sigma, F0, F1, prior, tf, st):
 
 
 @numba.njit(cache=True)
-def _fit_frame(P, T, cap, use_tip, L, ei, a, n, F_init, m0_init, use_m0, sigma, prior, nf, tf,
+def _fit_frame(P, T, cap, use_tip, L, ei, a, k0, n, F_init, m0_init, use_m0, sigma, prior, nf, tf,
                mu, max_iter, out):
     """Levenberg–Marquardt on F. out: F0, F1, m0, ok, iterations, rss_shape, A_shape (3),
     A_full (3) (upper triangles of the normal matrices, whitened)."""
@@ -149,7 +149,7 @@ def _fit_frame(P, T, cap, use_tip, L, ei, a, n, F_init, m0_init, use_m0, sigma, 
     r = np.empty(K + 2)
     J = np.empty((K + 2, 2))
     F0, F1 = F_init[0], F_init[1]
-    m0, ok = _forward(F0, F1, L, ei, a, n, m0_init, use_m0, nodes3, sens, dn, dth)
+    m0, ok = _forward(F0, F1, L, ei, a, k0, n, m0_init, use_m0, nodes3, sens, dn, dth)
     if not ok:
         out[3] = 0.0
         return
@@ -192,8 +192,8 @@ def _fit_frame(P, T, cap, use_tip, L, ei, a, n, F_init, m0_init, use_m0, sigma, 
             if dmax > 0.1:
                 d0 *= 0.1 / dmax
                 d1 *= 0.1 / dmax
-            m_try, ok_try = _forward(F0 + d0, F1 + d1, L, ei, a, n, m0, True, nodes3, sens, dn,
-                                     dth)
+            m_try, ok_try = _forward(F0 + d0, F1 + d1, L, ei, a, k0, n, m0, True, nodes3, sens,
+                                     dn, dth)
             if ok_try:
                 _residuals(nodes3, dn, dth, P, T, cap, use_tip, r, J)
                 c_try = _cost(r, K, sigma, F0 + d0, F1 + d1, prior, tf, st)
@@ -208,7 +208,7 @@ def _fit_frame(P, T, cap, use_tip, L, ei, a, n, F_init, m0_init, use_m0, sigma, 
             lam *= 10.0
         if not accepted:
             # restore the model at the current F (residuals/Jacobian of the last trial)
-            _forward(F0, F1, L, ei, a, n, m0, True, nodes3, sens, dn, dth)
+            _forward(F0, F1, L, ei, a, k0, n, m0, True, nodes3, sens, dn, dth)
             _residuals(nodes3, dn, dth, P, T, cap, use_tip, r, J)
             break
         if max(abs(d0), abs(d1)) < 1e-6:  # 0.001 mN
@@ -234,14 +234,14 @@ def _fit_frame(P, T, cap, use_tip, L, ei, a, n, F_init, m0_init, use_m0, sigma, 
 
 
 @numba.njit(cache=True)
-def _forward_residuals(P, T, cap, use_tip, L, ei, a, n, F0, F1, r):
+def _forward_residuals(P, T, cap, use_tip, L, ei, a, k0, n, F0, F1, r):
     """Residuals (K + 2, metres) of the model with a known force (for calibration fits)."""
     nodes3 = np.empty((n + 1, 3))
     sens = np.empty((n + 1, 3, 3))
     dn = np.empty((n + 1, 2, 2))
     dth = np.empty((n + 1, 2))
     J = np.empty((P.shape[0] + 2, 2))
-    m0, ok = _forward(F0, F1, L, ei, a, n, 0.0, False, nodes3, sens, dn, dth)
+    m0, ok = _forward(F0, F1, L, ei, a, k0, n, 0.0, False, nodes3, sens, dn, dth)
     if not ok:
         r[:] = 1.0
         return
@@ -306,11 +306,15 @@ class InverseElastica:
         Contact face and friction (prior on the force direction), or None.
     n_steps : int
         RK4 steps of the forward model.
+    kappa0_per_m : float
+        Natural curvature of the unloaded shaft, 1/m (a knob-deflected catheter; 0: straight).
     """
 
     def __init__(self, length_m, ei_Nm2, stiffening_m=0.0, cap_m=0.0, sigma_m=5e-6,
-                 face_angle_deg=None, mu=None, n_steps=INVERSE_STEPS, max_iter=30):
+                 face_angle_deg=None, mu=None, n_steps=INVERSE_STEPS, max_iter=30,
+                 kappa0_per_m=0.0):
         self.length_m = float(length_m)
+        self.kappa0_per_m = float(kappa0_per_m)
         self.ei_Nm2 = float(ei_Nm2)
         self.stiffening_m = float(stiffening_m)
         self.cap_m = float(cap_m)
@@ -364,8 +368,9 @@ class InverseElastica:
                 for mag in np.linspace(0.25, 3.0, 12) * self._scale():
                     f = (mag * math.cos(ang), mag * math.sin(ang))
                     m0, ok, *_ = _solve(f[0], f[1], self.length_m, self.ei_Nm2,
-                                        self.stiffening_m, 32, 0.0 if m0 is None else m0,
-                                        m0 is not None, nodes, sens, 1e-12)
+                                        self.stiffening_m, self.kappa0_per_m, 32,
+                                        0.0 if m0 is None else m0, m0 is not None, nodes, sens,
+                                        1e-12)
                     if not ok:
                         break
                     F.append(f)
@@ -373,20 +378,26 @@ class InverseElastica:
                     m0s.append(m0)
             F.append((0.0, 0.0))
             m0s.append(0.0)
-            curves.append(np.stack([np.linspace(0, self.length_m, 33), np.zeros(33)], axis=1))
+            _solve(0.0, 0.0, self.length_m, self.ei_Nm2, self.stiffening_m, self.kappa0_per_m,
+                   32, 0.0, False, nodes, sens, 1e-12)  # the unloaded (natural) shape
+            curves.append(nodes[:, :2].copy())
             F = np.array(F) / self._scale()
             # ties (a straight shaft: every axial force) go to the smallest force
             tie = (1e-4 * self.length_m) ** 2 * (F ** 2).sum(axis=1)
             tab = (F, np.ascontiguousarray(np.array(curves)), tie,
                    np.array(m0s) * self.length_m / self.ei_Nm2,
-                   (self.length_m, self.stiffening_m))
+                   self._table_key())
             self._tab = tab
         # stored in units of EI/L² (forces) and EI/L (moments): the elastica depends on F L²/EI
-        # only (also with the stiffening, M/EI = κ(1 + a|κ|)), so a changed EI reuses the table
-        if tab[4] != (self.length_m, self.stiffening_m):
+        # and κ0 L only (also with the stiffening, M/EI = κ(1 + a|κ|)), so a changed EI reuses
+        # the table
+        if tab[4] != self._table_key():
             del self._tab
             return self._table()
         return (tab[0] * self._scale(), tab[1], tab[2], tab[3] * self.ei_Nm2 / self.length_m)
+
+    def _table_key(self) -> tuple:
+        return (self.length_m, self.stiffening_m, self.kappa0_per_m)
 
     def _scale(self) -> float:
         return self.ei_Nm2 / self.length_m ** 2
@@ -406,8 +417,8 @@ class InverseElastica:
             F0, m0, use_m0 = np.asarray(F_init, float), 0.0, False
         out = np.zeros(12)
         _fit_frame(P, T, cap, bool(tip_visible), self.length_m, self.ei_Nm2, self.stiffening_m,
-                   self.n_steps, F0, m0, use_m0, self.sigma_m, self.prior, self.nf, self.tf,
-                   self.mu, self.max_iter, out)
+                   self.kappa0_per_m, self.n_steps, F0, m0, use_m0, self.sigma_m, self.prior,
+                   self.nf, self.tf, self.mu, self.max_iter, out)
         if out[3] == 0.0:
             nan2 = np.full(2, np.nan)
             return FrameFit(nan2, nan2, nan2, np.nan, np.nan, 0, False)
@@ -426,6 +437,7 @@ class InverseElastica:
         r = np.empty(len(P) + 2)
         cap = self.cap_m if cap_m is None else float(cap_m)
         _forward_residuals(P, np.asarray(T, float), cap, bool(tip_visible), self.length_m,
-                           self.ei_Nm2, self.stiffening_m, self.n_steps, float(force_N[0]),
+                           self.ei_Nm2, self.stiffening_m, self.kappa0_per_m, self.n_steps,
+                           float(force_N[0]),
                            float(force_N[1]), r)
         return r
