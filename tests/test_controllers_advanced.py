@@ -63,9 +63,9 @@ def test_hybrid_reaches_target_and_regulates():
 
 
 def test_knob_aware_estimator_uses_the_knob_at_the_frames_exposure():
+    from cflab.config import RigConfig
     from cflab.control.hybrid import KnobAwareEstimator
     from cflab.experiments.control_advanced import knob_elastica
-    from cflab.config import RigConfig
 
     class Clock:
         t = 0.0
@@ -105,3 +105,30 @@ def test_hybrid_with_the_knob_aware_elastica_regulates_on_the_prebent_shaft():
     assert m["force_rms_error_true_N"] <= 0.015
     with pytest.raises(ValueError, match="trained estimator, 'elastica' or None"):
         hybrid_on_twin("ann", inner)
+
+
+@pytest.mark.parametrize("fault,reason", [("hidden", "catheter_lost"),
+                                          ("frozen", "frozen_frames")])
+def test_zoo_elastica_in_the_loop_refuses_and_stops_safely(fault, reason):
+    """The physics estimator behind the loop (rendered frames, the PD): a frame
+    without the catheter is refused (CatheterNotFoundError), a frozen stream is caught; the
+    motor stops and the tip retracts to zero force either way."""
+    from cflab.config import RigConfig
+    from cflab.control import run_loop
+    from cflab.control.references import sine_reference
+    from cflab.experiments.control_advanced import knob_elastica
+
+    from .test_control_safety import _check_safe
+
+    rig = open_manipulator_rig(ManipulatorConfig(), seed=0)
+    if fault == "hidden":
+        rig.camera.hide_catheter_after_s = 1.5
+    else:
+        rig.camera.freeze_after_s = 1.5
+    ctrl = make_controller("pd", PDConfig(1500, 30, period_s=1 / 30))
+    res = run_loop(rig, knob_elastica(RigConfig()).frame_estimator(),
+                   sine_reference(1.0, duration_s=2.5, ramp_s=1.0), ctrl, name=fault)
+    assert res.stop_reason == reason
+    assert res.t_stop_s is not None and res.t_stop_s >= 1.4
+    assert np.nanmax(res.f_estimated_N[res.t_s < 1.4]) > 0.05  # it was regulating before
+    _check_safe(res, rig, 0.45)

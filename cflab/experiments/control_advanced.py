@@ -38,7 +38,8 @@ from cflab.rigs import open_manipulator_rig
 
 __all__ = ["RUNS", "identify_on_twin", "run_advanced", "run_suite", "write_advanced_metrics",
            "summary_rows", "offline_tuned_gains", "autotune_on_twin", "autotune_on_bench",
-           "hybrid_on_twin", "contact_point_on_twin", "knob_elastica"]
+           "hybrid_on_twin", "contact_point_on_twin", "knob_elastica", "loop_elastica",
+           "estimator_name"]
 
 log = logging.getLogger(__name__)
 
@@ -93,8 +94,44 @@ def run_advanced(estimator, run: str, controller: str, pd: PDConfig, model: Plan
     res = run_loop(rig, estimator, ref, ctrl, safety=safety, name=run, seed=seed,
                    heartbeat=HEARTBEAT if beating else None, progress=progress,
                    trip_log_level=logging.INFO)  # the stop is in the metrics (stop_reason)
-    res.metrics = {"controller": controller, **run_metrics(res, ref)}
+    res.metrics = {"controller": controller, "estimator": estimator_name(estimator),
+                   **run_metrics(res, ref)}
     return res
+
+
+def estimator_name(estimator) -> str:
+    """A short label of a loop estimator for the metrics (``zoo elastica``, ``trained``,
+    ``trained + direction-aware``, ...)."""
+    if getattr(estimator, "zoo", None) is not None:
+        return f"zoo {estimator.zoo.method}"
+    inner = getattr(estimator, "base", None)
+    if inner is not None and type(estimator).__name__ == "DirectionAwareEstimator":
+        return f"{estimator_name(inner)} + direction-aware"
+    return {"ForceEstimator": "trained", "TruthFrameEstimator": "truth + noise"}.get(
+        type(estimator).__name__, type(estimator).__name__)
+
+
+def loop_elastica(dataset_dir, *, ei_scale: float = 1.0, refine_frames: int = 100,
+                  seed: int = 0):
+    """The inverse-elastica zoo estimator (notebook 09) for the control loop: the data set's
+    rig geometry (camera, catheter length, nominal EI — times ``ei_scale``, for a check of a
+    wrong nominal stiffness), its EI factor and clamp pose refined on ``refine_frames``
+    labelled frames of that data set (:class:`cflab.models.zoo.methods.ElasticaEstimator`'s
+    ``fit``; the bench's procedure: no truth, the force sensor's labels).
+
+    It reads the force vector from the shape through the rod's mechanics, so it has no
+    training manifold: the loading-only data set does not bias it on unloading frames (the
+    trained estimator's direction bias, :mod:`cflab.control.direction`). Its model is the
+    twin's mechanics: on the twin its accuracy holds partly by construction — which is why
+    the EI it starts from can be scaled. Returns the loop's ``FrameEstimator``.
+    """
+    from cflab.models.zoo import load_geometry, make_estimator
+
+    geom = load_geometry(dataset_dir)
+    if ei_scale != 1.0:
+        geom = geom.replace(ei_Nm2=geom.ei_Nm2 * float(ei_scale))
+    z = make_estimator("elastica", geometry=geom, refine_frames=refine_frames, seed=seed)
+    return z.fit(dataset_dir).frame_estimator()
 
 
 def run_suite(estimator, controllers: dict, gains: dict, models: dict, *, quick: bool = False,
@@ -411,7 +448,7 @@ def hybrid_on_twin(estimator, inner, *, roll_rad: float = 0.3, knob_rad: float =
          "roll_rad": roll_rad, "knob_rad": knob_rad, "force_N": force_N,
          "inner_controller": inner.name,
          "estimator": ("elastica with the knob's pre-bend" if isinstance(est, KnobAwareEstimator)
-                       else type(est).__name__),
+                       else estimator_name(est)),
          "measured_tip_error_at_switch_m": ctrl.log[i_sw]["tip_error_m"]
          if i_sw is not None else None,
          "basis": "3D twin; the target is the twin's own contact point for (roll, knob) and the "

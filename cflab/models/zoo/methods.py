@@ -31,6 +31,7 @@ import numpy as np
 from cflab import __version__
 from cflab._io import atomic_write_text
 from cflab._validation import as_grey
+from cflab.exceptions import CatheterNotFoundError
 from cflab.models.zoo.geometry import RigGeometry, load_geometry
 from cflab.models.zoo.observe import (
     DOWNSAMPLE,
@@ -40,11 +41,11 @@ from cflab.models.zoo.observe import (
     shaft_observation,
     shaft_points,
 )
-from cflab.models.zoo.physics import InverseElastica
+from cflab.models.zoo.physics import FrameFit, InverseElastica
 from cflab.vision.features import points_to_vector
 
-__all__ = ["METHODS", "ZooEstimator", "make_estimator", "load_estimator", "is_zoo_folder",
-           "evaluate_zoo", "shape_features"]
+__all__ = ["METHODS", "ZooEstimator", "FrameEstimator", "make_estimator", "load_estimator",
+           "is_zoo_folder", "evaluate_zoo", "shape_features"]
 
 log = logging.getLogger(__name__)
 
@@ -207,11 +208,17 @@ class ZooEstimator:
         self._check_size(image)
         o = observe_frame(image, ("centre",))
         if o["centre"] is None:
-            from cflab.exceptions import CatheterNotFoundError
-
             raise CatheterNotFoundError("no catheter in the frame (centreline not found)")
         self.check_frame(image, o["centre"])
-        return self._predict_frames(Frames([o], image.shape[1::-1]))[0]
+        return self._predict_one_frame(Frames([o], image.shape[1::-1]))
+
+    def _predict_one_frame(self, frames) -> np.ndarray:
+        """Hook of :meth:`predict_one` (a method may refuse the one frame here)."""
+        return self._predict_frames(frames)[0]
+
+    def frame_estimator(self) -> FrameEstimator:
+        """This estimator behind the control loop's one-frame interface (``predict(image)``)."""
+        return FrameEstimator(self)
 
     @property
     def n_params(self) -> int:
@@ -256,6 +263,22 @@ class ZooEstimator:
 
 #: Arc-length spacing of the centreline points the refusals profile, px.
 GUARD_SKIP_PX = 10
+
+
+class FrameEstimator:
+    """A zoo estimator as the control loop calls an estimator: ``predict(image)`` →
+    ``(fx_N, fy_N)`` of one frame (:meth:`ZooEstimator.predict_one`, with its refusals: no
+    catheter, another frame size, implausible points, out of the training envelope)."""
+
+    def __init__(self, zoo: ZooEstimator) -> None:
+        self.zoo = zoo
+        self.method = zoo.method
+
+    def predict(self, image) -> np.ndarray:
+        return self.zoo.predict_one(image)
+
+    def __repr__(self) -> str:
+        return f"FrameEstimator({self.zoo.method})"
 
 
 def _guard_points(centre):
@@ -641,9 +664,15 @@ class ElasticaEstimator(ZooEstimator):
         self._solver_cache = (key, inv)
         return inv
 
+    #: Fewest shaft points an inverse fit accepts (two unknowns; a few points more than that).
+    MIN_SHAFT_POINTS = 4
+
     def _observe(self, frames, i):
         P, T, cap, visible = shaft_observation(frames.centre[i], frames.width_px[i],
                                                frames.image_size, self.geometry)
+        if len(P) < self.MIN_SHAFT_POINTS:
+            raise CatheterNotFoundError(f"{len(P)} shaft point(s) in the frame (at least "
+                                        f"{self.MIN_SHAFT_POINTS} needed): no shaft to fit")
         P, T = _apply_pose(P, T, self.pose_)
         return P, T, cap, visible
 
@@ -691,17 +720,28 @@ class ElasticaEstimator(ZooEstimator):
                          refine_frames=int(len(idx)), refine_mae_before_N=before,
                          refine_mae_after_N=after)
 
-    def fit_frames(self, frames):
-        """Per-frame :class:`~cflab.models.zoo.physics.FrameFit` results."""
+    def fit_frames(self, frames, *, refuse: bool = False):
+        """Per-frame :class:`~cflab.models.zoo.physics.FrameFit` results; a frame with too
+        few shaft points is a NaN fit, or with ``refuse`` a ``CatheterNotFoundError``."""
         inv = self._solver()
         out = []
         for i in range(len(frames)):
-            P, T, cap, visible = self._observe(frames, i)
+            try:
+                P, T, cap, visible = self._observe(frames, i)
+            except CatheterNotFoundError:
+                if refuse:
+                    raise
+                nan2 = np.full(2, np.nan)
+                out.append(FrameFit(nan2, nan2, nan2, np.nan, np.nan, 0, False))
+                continue
             out.append(inv.fit(P, T, cap_m=cap, tip_visible=visible))
         return out
 
     def _predict_frames(self, frames):
         return np.array([f.force_N for f in self.fit_frames(frames)])
+
+    def _predict_one_frame(self, frames) -> np.ndarray:
+        return self.fit_frames(frames, refuse=True)[0].force_N
 
     def predict_with_uncertainty(self, data):
         """(forces (n, 2), std (n, 2), shape-only std (n, 2)) in N."""
