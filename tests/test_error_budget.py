@@ -376,3 +376,96 @@ def test_table_3_1_sweep_on_the_compiled_engine_has_the_keras_sweeps_columns():
     keras = run_table_3_1_seeds(fs, 60, [0, 1], **kw).to_pandas()
     assert list(compiled.columns) == list(keras.columns)
     assert compiled["mae_N"].notna().all() and (compiled["epochs_run"].iloc[0] == 2)
+
+
+# ---------------------------------------------------------------- the control plant (issue 20)
+def _plant(realism=None, render=False, **manip):
+    from cflab.config.control_twins import ManipulatorConfig
+    from cflab.sim.manipulator import ManipulatorTwin
+
+    return ManipulatorTwin(ManipulatorConfig(render=render, **manip),
+                           RigConfig(realism=realism), seed=0)
+
+
+def _press(tw, duty=120, t_s=0.6):
+    """Insert at a constant duty, then stop and hold (the motor's lag settles in 0.2 s)."""
+    for _ in range(int(t_s * 30)):
+        tw.command(duty)
+        tw.advance(1 / 30)
+    for _ in range(6):
+        tw.command(0)
+        tw.advance(1 / 30)
+
+
+def test_control_plant_with_every_source_off_is_the_ideal_plant():
+    a, b = _plant(), _plant(RealismConfig())
+    _press(a), _press(b)
+    assert np.array_equal(a.truth_magnitudes_N(), b.truth_magnitudes_N())
+
+
+def test_control_plant_creep_relaxes_the_held_force_with_the_stated_time_constant():
+    r = source_config("creep")
+    tw = _plant(r)
+    _press(tw)
+    f_el = float(np.hypot(*tw.force_N))  # the shape's elastic force, constant while held
+    t0, f0 = tw.t_s, tw.force_magnitude_N
+    for _ in range(60):  # hold 2 s
+        tw.command(0)
+        tw.advance(1 / 30)
+    # held: the shape (its elastic force) stays, up to the motor's exponentially dying coast
+    assert float(np.hypot(*tw.force_N)) == pytest.approx(f_el, rel=1e-4)
+    want = (1 - r.creep_fraction) * f_el + (f0 - (1 - r.creep_fraction) * f_el) * np.exp(
+        -(tw.t_s - t0) / r.creep_tau_s)
+    assert tw.force_magnitude_N == pytest.approx(want, rel=2e-3)
+    assert tw.force_magnitude_N < f0 - 0.1 * r.creep_fraction * f_el
+
+
+def test_control_plant_clamp_compliance_lowers_the_force_and_shifts_the_shaft():
+    r = source_config("clamp")
+    ideal, soft = _plant(), _plant(r)
+    _press(ideal), _press(soft)
+    f_i, f_s = ideal.force_magnitude_N, soft.force_magnitude_N
+    assert f_i > 0.05 and f_s < f_i
+    # the holder gives way by F/k: the rod sees (about) that much less insertion
+    shift = np.linalg.norm(soft._frames[-1][2][0] - ideal._frames[-1][2][0])
+    assert shift == pytest.approx(f_s / r.clamp_stiffness_N_per_m, rel=0.05)
+
+
+def test_control_plant_stick_slip_and_camera_sources_act():
+    tw = _plant(source_config("stick_slip"))
+    assert tw.face.mu_static == pytest.approx(tw.face.mu * RealismConfig().stick_slip_ratio)
+    ideal = _plant(render=True)
+    cam = _plant(source_config("mjpeg"), render=True)
+    fr = ideal.delivered_frame()
+    a, b = ideal.render_frame(fr), cam.render_frame(fr)
+    from cflab.sim.effects import mjpeg_roundtrip
+
+    assert np.array_equal(b, mjpeg_roundtrip(a, RealismConfig().mjpeg_quality))
+
+
+def test_realistic_control_runs_notebook_06s_runs_under_the_preset_with_the_ideal_gains():
+    from cflab.experiments.error_budget import collect_features, realistic_control
+
+    fs = collect_features(rig_preset("bench_realistic"), 80, seed=0, skips=(10,))[10]
+    ideal = {"sine_1hz_33ms": {"kp_pwm_per_N": 1500.0, "kd_pwm_s_per_N": 20.0,
+                               "period_s": 1 / 30, "rms_error_true_N": 0.02,
+                               "max_true_N": 0.3, "stop_reason": "completed"}}
+    results, summary = realistic_control(fs, ideal, runs=("sine_1hz_33ms",), quick=True,
+                                         epochs=3)
+    r = results["sine_1hz_33ms"]
+    assert r.metrics["preset"] == "bench_realistic" and r.metrics["ideal_rms_error_true_N"] == 0.02
+    assert (r.metrics["kp_pwm_per_N"], r.metrics["kd_pwm_s_per_N"]) == (1500.0, 20.0)
+    # a 3-epoch estimator on 80 samples is poor: the run may end on the ceiling's look-ahead,
+    # but it ran on the realistic plant under the loop's safety layer
+    assert r.stop_reason in ("completed", "ceiling") and len(r.t_s) > 10
+    assert np.nanmax(r.truth_f_N) > 0.05
+    assert summary["rows"][0]["run"] == "sine_1hz_33ms" and summary["estimator"]["n_samples"] == 80
+    with pytest.raises(KeyError, match="levels_33ms"):
+        realistic_control(fs, ideal, runs=("levels_33ms",), quick=True, epochs=1)
+
+
+def test_an_unknown_rig_preset_is_refused_naming_the_known_ones(tmp_path):
+    from cflab.experiments.prepare import load_or_train_estimator
+
+    with pytest.raises(ValueError, match="bench_realistic"):
+        load_or_train_estimator(tmp_path, preset="bench_realstic")

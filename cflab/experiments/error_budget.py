@@ -38,6 +38,7 @@ from cflab.config.realism import (
 from cflab.exceptions import CatheterNotFoundError
 from cflab.feature_cache import features_from_points
 from cflab.models import TABLE_3_1
+from cflab.models.configs import CH4_ESTIMATOR
 from cflab.models.splits import make_split
 from cflab.models.training import train_config
 from cflab.models.workflow import feature_settings_for
@@ -45,7 +46,7 @@ from cflab.rigs import open_rig
 
 __all__ = ["collect_features", "label_shape_ambiguity_N", "ErrorBudget", "run_error_budget",
            "realistic_feature_sets", "BUDGET_ROWS", "BUDGET_COLUMNS", "fit_on_row_2",
-           "side_by_side", "TARGET_ROWS", "TARGET_RATIO"]
+           "side_by_side", "TARGET_ROWS", "TARGET_RATIO", "realistic_control", "CONTROL_RUNS"]
 
 #: Issue 20's target: under ``bench_realistic`` these rows' MAE within TARGET_RATIO of the thesis.
 TARGET_ROWS = (1, 2, 3, 4, 8, 9, 10)
@@ -73,7 +74,8 @@ def collect_features(config: RigConfig | None, n_samples: int, *, seed: int = 0,
     """
     plan = AcquisitionPlan(n_samples=n_samples,
                            microsteps_per_sample=max(1, travel_microsteps // n_samples))
-    settings = {k: feature_settings_for(next(c for c in TABLE_3_1 if c.skip_px == k))
+    settings = {k: feature_settings_for(next(c for c in (*TABLE_3_1, CH4_ESTIMATOR)
+                                             if c.skip_px == k))
                 for k in skips}
     pts = {k: [] for k in skips}
     keep = {k: [] for k in skips}
@@ -306,11 +308,75 @@ def run_error_budget(n_samples: int = 400, *, seeds=(0,), epochs: int | None = N
 
 def realistic_feature_sets(n_samples: int = 2000, seed: int = 0,
                            config: RigConfig | None = None) -> dict:
-    """Table 3.1's feature sets (skips 5, 15, 24) of a data set acquired under the
-    ``bench_realistic`` preset (or ``config``)."""
+    """Table 3.1's feature sets (skips 5, 15, 24) and the chapter-4 estimator's (skip 10) of
+    a data set acquired under the ``bench_realistic`` preset (or ``config``)."""
     cfg = config or rig_preset("bench_realistic")
-    return collect_features(cfg, n_samples, seed=seed,
-                            skips=tuple(sorted({c.skip_px for c in TABLE_3_1})))
+    skips = {c.skip_px for c in TABLE_3_1} | {CH4_ESTIMATOR.skip_px}
+    return collect_features(cfg, n_samples, seed=seed, skips=tuple(sorted(skips)))
+
+
+#: Notebook 06's runs repeated under ``bench_realistic`` by :func:`realistic_control` (the
+#: 33 ms loop, no heartbeat: the chapter's references at the camera's rate).
+CONTROL_RUNS = ("step_33ms", "levels_33ms", "sine_0p5hz_33ms", "sine_1hz_33ms")
+
+
+def realistic_control(features_ch4, ideal_metrics: dict, *, runs=CONTROL_RUNS, seed: int = 0,
+                      epochs: int | None = None, quick: bool = False, safety=None,
+                      config: RigConfig | None = None) -> tuple[dict, dict]:
+    """Notebook 06's runs under the ``bench_realistic`` preset (issue 20's control opt-in):
+    the chapter-4 estimator trained on the realistic data set (``features_ch4``: its skip-10
+    features, e.g. :func:`realistic_feature_sets`'s), the control plant with the same error
+    sources (:class:`cflab.sim.manipulator.ManipulatorTwin`), each run with the PD gains the
+    ideal run used (``ideal_metrics``: notebook 06's ``control_metrics.json``).
+
+    Returns ``(results, summary)``: ``{run: ControlResult}`` whose metrics also hold the ideal
+    run's (``ideal_rms_error_true_N``, ``ideal_max_true_N``, ``ideal_stop_reason``) — for
+    :func:`cflab.experiments.force_control.write_metrics` — and a summary with one row per run
+    and the realistic estimator's test metrics. Twin results.
+    """
+    from cflab.config.io import config_to_dict
+    from cflab.control.pd import PDConfig
+    from cflab.experiments.force_control import run_experiment
+    from cflab.models.workflow import estimator_from_features
+
+    cfg = config or rig_preset("bench_realistic")
+    t0 = time.perf_counter()
+    trained = estimator_from_features(features_ch4, cfg.camera.intrinsics.image_size,
+                                      CH4_ESTIMATOR, camera=config_to_dict(cfg)["camera"],
+                                      seed=seed, epochs=epochs or (40 if quick else 60))
+    est_info = {"config": "chapter 4 (skip 10, one hidden layer)",
+                "train_s": time.perf_counter() - t0, "n_samples": int(len(features_ch4)),
+                "test_mae_N": trained.trained.metrics["mae_N"]["mean"],
+                "test_mae_true_N": (trained.trained.metrics_true or {}).get(
+                    "mae_N", {}).get("mean")}
+    results, rows = {}, []
+    for run in runs:
+        if run not in ideal_metrics:
+            raise KeyError(f"run {run!r} is not in the ideal metrics (notebook 06's "
+                           f"control_metrics.json has {sorted(ideal_metrics)})")
+        m = ideal_metrics[run]
+        pd = PDConfig(m["kp_pwm_per_N"], m["kd_pwm_s_per_N"], period_s=m["period_s"])
+        res = run_experiment(trained.estimator, run.rsplit("_", 1)[0], pd, quick=quick,
+                             seed=seed, safety=safety, rig_config=cfg,
+                             trip_log_level=logging.INFO)
+        res.metrics.update(preset="bench_realistic", estimator_test_mae_N=est_info["test_mae_N"],
+                           **{f"ideal_{k}": m.get(k) for k in
+                              ("rms_error_true_N", "max_true_N", "stop_reason")})
+        results[run] = res
+        r = res.metrics
+        rows.append({"run": run, "ideal_rms_true_N": m.get("rms_error_true_N"),
+                     "realistic_rms_true_N": r["rms_error_true_N"],
+                     "ideal_max_true_N": m.get("max_true_N"),
+                     "realistic_max_true_N": r["max_true_N"],
+                     "ideal_stop": m.get("stop_reason"), "realistic_stop": res.stop_reason,
+                     "realistic_estimator_error_rms_N": r.get("estimator_error_rms_N")})
+        log.info("%s under bench_realistic: RMS true %.4f N (ideal %.4f N)", run,
+                 r["rms_error_true_N"], m["rms_error_true_N"])
+    return results, {"rows": rows, "estimator": est_info, "seed": seed,
+                     "basis": "twin results: estimator trained on the bench_realistic data set, "
+                              "the control plant with the same sources (sensor noise and drift "
+                              "act through the labels only; timing skew and rolling shutter are "
+                              "not in the plant)"}
 
 
 def _fit_point(parameter: str, value: float, n_samples: int, seeds, epochs) -> dict:

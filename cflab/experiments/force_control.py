@@ -132,18 +132,21 @@ def run_metrics(res: ControlResult, reference: Reference) -> dict:
     return m
 
 
-def _open(manip_config, seed: int, render: bool):
+def _open(manip_config, seed: int, render: bool, rig_config=None):
     cfg = manip_config or ManipulatorConfig()
     if cfg.render != render:
         cfg = dataclasses.replace(cfg, render=render)
-    return open_manipulator_rig(cfg, seed=seed)
+    return open_manipulator_rig(cfg, rig_config=rig_config, seed=seed)
 
 
 def run_experiment(estimator, experiment: str, pd: PDConfig, *, beating: bool = False,
                    quick: bool = False, manip_config=None, safety: SafetyConfig | None = None,
                    seed: int = 0, progress: bool = False, rig=None,
-                   trip_log_level: int = logging.WARNING) -> ControlResult:
+                   trip_log_level: int = logging.WARNING, rig_config=None) -> ControlResult:
     """One experiment on a fresh twin (or on ``rig``); metrics in ``result.metrics``.
+
+    ``rig_config``: the plant's catheter, camera, contact and bench error sources (e.g.
+    ``rig_preset("bench_realistic")``; default the ideal twin's).
 
     ``estimator=None`` runs the fast surrogate (:class:`TruthFrameEstimator`, unrendered twin).
     ``trip_log_level``: level of the line saying why a run stopped early (see
@@ -152,7 +155,7 @@ def run_experiment(estimator, experiment: str, pd: PDConfig, *, beating: bool = 
     """
     ref = make_reference(experiment, quick=quick)
     if rig is None:
-        rig = _open(manip_config, seed, render=estimator is not None)
+        rig = _open(manip_config, seed, render=estimator is not None, rig_config=rig_config)
     est = estimator if estimator is not None else TruthFrameEstimator(0.01, seed)
     res = run_loop(rig, est, ref, pd, safety=safety,
                    name=run_name(experiment, pd.period_s, beating),
@@ -164,7 +167,7 @@ def run_experiment(estimator, experiment: str, pd: PDConfig, *, beating: bool = 
 
 def run_suite(estimator, gains: dict, *, quick: bool = False, manip_config=None, seed: int = 0,
               beating=(False, True), experiments=EXPERIMENTS, progress: bool = True,
-              safety: SafetyConfig | None = None) -> dict:
+              safety: SafetyConfig | None = None, rig_config=None) -> dict:
     """All experiments for every ``{period_label: PDConfig}`` and heartbeat setting
     (``progress``: one ``tqdm.auto`` bar over the runs). A run stopped by a safety trip is a
     result (its ``metrics["stop_reason"]``), logged at INFO."""
@@ -176,7 +179,8 @@ def run_suite(estimator, gains: dict, *, quick: bool = False, manip_config=None,
                                        disable=not progress):
         res = run_experiment(estimator, exp, pd, beating=beat, quick=quick,
                              manip_config=manip_config, seed=seed, safety=safety,
-                             trip_log_level=logging.INFO)  # stop_reason is in the metrics
+                             trip_log_level=logging.INFO,  # stop_reason is in the metrics
+                             rig_config=rig_config)
         out[res.name] = res
         log.info("%s: RMS true %.4f N, est %.4f N (%s, %.1f s wall)", res.name,
                  res.metrics["rms_error_true_N"], res.metrics["rms_error_estimated_N"],
@@ -260,13 +264,13 @@ class TuningResult:
 
 
 def _cost(kp: float, kd: float, period_s: float, *, quick: bool, seed: int, manip_config,
-          noise_std_N: float, derivative_filter_s: float) -> dict:
+          noise_std_N: float, derivative_filter_s: float, rig_config=None) -> dict:
     pd = PDConfig(kp, kd, period_s=period_s, derivative_filter_s=derivative_filter_s)
     terms = {}
     penalty = 0.0
     for exp in ("step", "sine_0p5hz", "sine_1hz"):
         ref = make_reference(exp, quick=quick)
-        rig = _open(manip_config, seed, render=False)
+        rig = _open(manip_config, seed, render=False, rig_config=rig_config)
         res = run_loop(rig, TruthFrameEstimator(noise_std_N, seed), ref, pd,
                        name=run_name(exp, period_s), seed=seed,
                        trip_log_level=logging.DEBUG)  # a trial hitting the ceiling: expected
@@ -283,7 +287,8 @@ def _cost(kp: float, kd: float, period_s: float, *, quick: bool, seed: int, mani
 
 def tune_gains(period_s: float, *, quick: bool = False, seed: int = 0, manip_config=None,
                noise_std_N: float = 0.01, kp_grid=None, kd_grid=None, refine_evals: int = 20,
-               derivative_filter_s: float = 0.05, progress: bool = True) -> TuningResult:
+               derivative_filter_s: float = 0.05, progress: bool = True,
+               rig_config=None) -> TuningResult:
     """Grid + Nelder–Mead search of ``(Kp, Kd)`` minimising ``J`` (module notes) on the twin.
 
     Parameters
@@ -300,6 +305,8 @@ def tune_gains(period_s: float, *, quick: bool = False, seed: int = 0, manip_con
         Nelder–Mead evaluations after the grid (0: none).
     progress : bool
         ``tqdm.auto`` bar over the evaluations (widget in JupyterLab, one line in a log).
+    rig_config : RigConfig, optional
+        The plant's rig (its bench error sources act on the surrogate too); default ideal.
 
     Trials that trip the safety stop (e.g. the force ceiling) are expected in a gain search:
     they are penalised in ``J`` and logged at DEBUG with their cause, not as warnings.
@@ -314,7 +321,7 @@ def tune_gains(period_s: float, *, quick: bool = False, seed: int = 0, manip_con
     if quick:
         refine_evals = 0
     kw = dict(quick=quick, seed=seed, manip_config=manip_config, noise_std_N=noise_std_N,
-              derivative_filter_s=derivative_filter_s)
+              derivative_filter_s=derivative_filter_s, rig_config=rig_config)
     table = []
     grid = list(itertools.product(kp_grid, kd_grid))
     bar = tqdm(total=len(grid) + max(refine_evals, 0), desc=f"tune {period_s * 1e3:.0f} ms",
@@ -380,16 +387,18 @@ def _tune_one(label: str, period_s: float, kw: dict):
 
 
 def gain_explorer(estimator, gains: dict, *, manip_config=None, seed: int = 0,
-                  period_label: str = "100ms"):
+                  period_label: str = "100ms", rig_config=None):
     """Notebook 06's panel (:func:`cflab.reporting.panels.gain_panel`): Kp, Kd, period and
-    reference → one quick closed-loop run on a fresh twin with ``estimator``, starting from the
-    tuned ``gains[period_label]``; its plots are tagged as twin results."""
+    reference → one quick closed-loop run on a fresh twin (``rig_config``: its rig and error
+    sources) with ``estimator``, starting from the tuned ``gains[period_label]``; its plots
+    are tagged as twin results."""
     from cflab.reporting.panels import gain_panel
 
     def run(kp, kd, period_s, reference):
         return run_experiment(estimator, reference, PDConfig(kp, kd, period_s=period_s),
                               quick=True, manip_config=manip_config, seed=seed,
-                              trip_log_level=logging.INFO)  # the panel shows stop_reason
+                              trip_log_level=logging.INFO,  # the panel shows stop_reason
+                              rig_config=rig_config)
 
     g = gains[period_label]
     return gain_panel(run, kp=g.kp_pwm_per_N, kd=g.kd_pwm_s_per_N, periods=PERIODS_S,

@@ -90,7 +90,7 @@ def ensure_dataset(path: str | Path, n_samples: int = 2000, *, seed: int = 0,
 
 def load_or_train_estimator(data_dir: str | Path = "data", name: str = "estimator_ch4", *,
                             quick: bool = False, seed: int = 0, epochs: int | None = None,
-                            progress: bool = True) -> ForceEstimator:
+                            progress: bool = True, preset: str = "ideal") -> ForceEstimator:
     """Return a :class:`cflab.models.estimator.ForceEstimator` (loaded or freshly trained).
 
     Parameters
@@ -104,17 +104,25 @@ def load_or_train_estimator(data_dir: str | Path = "data", name: str = "estimato
     seed : int
     epochs : int, optional
         Training epochs (default 60, quick 40; EarlyStopping ends sooner).
+    preset : str
+        Rig preset of the data set (:func:`cflab.config.realism.rig_preset`): ``"ideal"``, or
+        e.g. ``"bench_realistic"``, whose data set (``uniplanar_<preset>/``) is acquired with
+        its error sources on and whose estimator is ``<name>_<preset>/``.
     """
+    from cflab.config.realism import rig_preset
+
+    config = rig_preset(preset)  # refuses an unknown preset, naming the known ones
+    suffix = "" if preset == "ideal" else f"_{preset}"
     data_dir = Path(data_dir)
-    folder = data_dir / name
+    folder = data_dir / f"{name}{suffix}"
     if folder.is_dir():
         log.info("loading estimator %s", folder)
         return ForceEstimator.load(folder)
-    ds_path = data_dir / "uniplanar"
+    ds_path = data_dir / f"uniplanar{suffix}"
     if not (ds_path / "forces.csv").exists():
         plan = QUICK_ESTIMATOR_PLAN if quick else AcquisitionPlan()
         log.info("acquiring the twin data set %s (%d samples)", ds_path, plan.n_samples)
-        with open_rig(seed=seed) as rig:
+        with open_rig(config if suffix else None, seed=seed) as rig:
             acquire(rig, ds_path, plan, seed=seed, progress=progress)
     ep = epochs or (40 if quick else 60)
     log.info("training %s through cflab.models.workflow.train_estimator", folder)

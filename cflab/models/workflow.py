@@ -26,8 +26,8 @@ from cflab.models.training import TrainedModel, train_config
 #: Reasons a frame is left out of :func:`evaluate_estimator`'s metrics.
 SKIP_REASONS = ("catheter_not_found", "implausible_features", "out_of_distribution")
 
-__all__ = ["feature_settings_for", "EstimatorTraining", "train_estimator", "evaluate_estimator",
-           "noise_floor"]
+__all__ = ["feature_settings_for", "EstimatorTraining", "train_estimator",
+           "estimator_from_features", "evaluate_estimator", "noise_floor"]
 
 log = logging.getLogger(__name__)
 
@@ -110,10 +110,23 @@ def train_estimator(dataset, config: ModelConfig = CH4_ESTIMATOR, *, seed: int =
     ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
     fs = features_from_dataset(ds, settings, cache_dir=cache_dir, progress=progress,
                                calibration=calibration)
+    return estimator_from_features(fs, ds.image_size, config, camera=ds.meta.get("camera"),
+                                   seed=seed, epochs=epochs, calibration=calibration,
+                                   split=split)
+
+
+def estimator_from_features(fs, image_size, config: ModelConfig = CH4_ESTIMATOR, *,
+                            camera: dict | None = None, seed: int = 0,
+                            epochs: int | None = None, calibration=None,
+                            split: Split | None = None) -> EstimatorTraining:
+    """:func:`train_estimator` from features already extracted (a ``FeatureSet`` of
+    :mod:`cflab.feature_cache`, e.g. a data set acquired in memory): ``image_size`` (w, h)
+    and ``camera`` (the data set's camera dict) describe its frames."""
+    check_value(Optional(Integer(1)), "epochs", epochs)
     split = split or make_split(len(fs.X), seed)
     trained = train_config(config, fs.X, fs.y_N, split, y_true_N=fs.y_true_N, epochs=epochs,
                            random_state=seed)
-    frames = TrainingFrames.from_features(fs.X, fs.settings, ds.image_size, ds.meta.get("camera"))
+    frames = TrainingFrames.from_features(fs.X, fs.settings, tuple(image_size), camera)
     meta = {"config": {"no": config.no, "method": config.method,
                        "configuration": config.configuration, "layers": list(config.layers),
                        "loss": config.loss, "epochs": epochs or config.epochs},

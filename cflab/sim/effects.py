@@ -7,6 +7,7 @@ renderer (:mod:`cflab.sim.render`) call when a source is on:
 * :class:`ShaftCreep` — standard linear solid (one-term Prony series) on the tip-force history;
 * :func:`clamp_offset_m` — the holder's translational compliance as a stage-travel offset;
 * :func:`camera_gain` — auto-exposure drift times mains flicker integrated over the exposure;
+  :func:`camera_optics` — the renderer's arguments of every camera source of one frame;
 * :func:`mjpeg_roundtrip` — the C920's MJPEG stream (``cv2.imencode`` / ``cv2.imdecode``);
 * :func:`frame_exposure_times_s` — when each image row was exposed (frame latency + rolling
   shutter), for the frame-to-force timing skew.
@@ -23,7 +24,7 @@ import numpy as np
 
 from cflab.config.realism import RealismConfig
 
-__all__ = ["ShaftCreep", "clamp_offset_m", "camera_gain", "mjpeg_roundtrip",
+__all__ = ["ShaftCreep", "clamp_offset_m", "camera_gain", "camera_optics", "mjpeg_roundtrip",
            "frame_exposure_times_s", "flicker_amplitude", "STREAM_EFFECTS"]
 
 #: Random stream of the camera/timing effects (the devices use 1–4).
@@ -109,6 +110,22 @@ def camera_gain(cfg: RealismConfig, t_s: float, rng: np.random.Generator,
         a = flicker_amplitude(cfg.flicker_depth, cfg.mains_hz, cfg.exposure_s)
         g *= 1.0 + a * math.sin(rng.uniform(0.0, 2 * math.pi))
     return g
+
+
+def camera_optics(cfg: RealismConfig, seed: int, frame_index: int, t_s: float) -> dict:
+    """The renderer's keyword arguments for frame ``frame_index`` exposed at ``t_s``: exposure
+    gain (auto-exposure drift, flicker), focus blur and shot noise of the sources that are on,
+    and the frame's effects stream ``effects_rng`` (``default_rng([seed, STREAM_EFFECTS,
+    frame_index])``; the auto-exposure phase is the seed's)."""
+    erng = np.random.default_rng([seed, STREAM_EFFECTS, int(frame_index)])
+    if cfg.exposure_drift or cfg.flicker:
+        phase = np.random.default_rng([seed, STREAM_EFFECTS]).uniform(0, 2 * np.pi)
+        gain = camera_gain(cfg, t_s, erng, phase)
+    else:
+        gain = 1.0
+    return {"exposure_gain": gain, "blur_px": cfg.focus_blur_px if cfg.focus_blur else 0.0,
+            "shot_noise_DN_per_e": cfg.shot_noise_DN_per_e if cfg.camera_shot_noise else 0.0,
+            "effects_rng": erng}
 
 
 def mjpeg_roundtrip(img: np.ndarray, quality: int) -> np.ndarray:

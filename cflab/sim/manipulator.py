@@ -30,6 +30,26 @@ solved once per camera frame (``camera_fps``) at the frame's exposure time, and 
 camera delivers at time ``t`` is the one exposed ``frame_latency_frames`` frames earlier. The
 true force is known at every frame time (:attr:`ManipulatorTwin.truth_t_s`,
 :attr:`~ManipulatorTwin.truth_force_N`); the controller never sees it.
+
+Bench error sources (``rig_config.realism``, :mod:`cflab.config.realism`; all off by default,
+the ``bench_realistic`` preset turns them on) act on the plant as on the data-set rig:
+
+* ``stick_slip``: the surface's static friction ``μs = ratio · μ``;
+* ``creep``: the shaft's standard linear solid (:class:`cflab.sim.effects.ShaftCreep`) on the
+  force history, one increment per frame solve — the true force relaxes, the shape does not;
+* ``clamp``: the holder gives way by ``F / k`` along the tip load: the rod sees the insertion
+  shortened by the last frame's offset (explicit by one frame: against the rod's ~10 N/m the
+  fixed point contracts by < 0.02 per frame at k ≥ 500 N/m) and the image shows the shaft
+  displaced by it;
+* camera sources (``mjpeg``, ``exposure_drift``, ``flicker``, ``focus_blur``,
+  ``camera_shot_noise``): the same renderer arguments (:func:`cflab.sim.effects.camera_optics`)
+  and MJPEG round trip as the data-set rig's frames.
+
+Not modelled in the plant: ``sensor_noise`` and ``sensor_drift`` (there is no force sensor in
+the loop: they reach the loop only through the labels the estimator was trained on);
+``timing_skew`` (the plant's frame latency is ``frame_latency_frames``; the bench's camera
+driver hands the newest frame, not a V4L2 queue); ``rolling_shutter`` (the rows of one frame
+are rendered at one instant).
 """
 
 from __future__ import annotations
@@ -45,6 +65,7 @@ from cflab._validation import NONNEG
 from cflab.config import RigConfig
 from cflab.config.control_twins import WAVEFORMS, ManipulatorConfig
 from cflab.devices import DeviceError, LinkLostError, Rig, SimClock
+from cflab.sim.effects import ShaftCreep, camera_optics, clamp_offset_m, mjpeg_roundtrip
 from cflab.sim.mechanics import ContactFace, RodContactSolver
 
 __all__ = ["ManipulatorConfig", "ManipulatorTwin", "TwinInsertionMotor",
@@ -106,8 +127,13 @@ class ManipulatorTwin:
         a = np.deg2rad(con.face_angle_deg)
         normal = np.array([-np.sin(a), np.cos(a)])
         origin = np.array([cat.length_m + self.config.initial_gap_m, 0.0])
+        r = self.realism = self.rig_config.realism  # bench error sources (None: ideal)
+        mu_static = con.mu * r.stick_slip_ratio if r is not None and r.stick_slip else None
         self.face = ContactFace(normal=tuple(normal), origin_m=tuple(origin), direction=(-1.0, 0.0),
-                                mu=con.mu)
+                                mu=con.mu, mu_static=mu_static)
+        self.creep = (ShaftCreep(r.creep_fraction, r.creep_tau_s)
+                      if r is not None and r.creep else None)
+        self._clamp = (0.0, np.zeros(2))  # holder compliance: (travel offset m, base shift m)
         self._dn = float(np.dot(self.face.unit_normal, self.face.unit_direction))
         self.solver = RodContactSolver(cat.length_m, cat.ei_Nm2, self.face,
                                        stiffening_m=cat.stiffening_m)
@@ -138,7 +164,8 @@ class ManipulatorTwin:
         self._state = self.solver.initial_state()
         self._slope = 0.01 / 1e-3  # dF_n/dp initial guess for the compliance iteration, N/m
         self.stage_m = 0.0
-        self.force_N = np.zeros(2)
+        self.force_N = np.zeros(2)  # the rod's elastic (instantaneous) tip force
+        self._relaxed_N = np.zeros(2)  # with creep: the relaxed force at the last frame solve
         self.truth_t_s: list[float] = []
         self.truth_force_N: list[np.ndarray] = []
         self._frames: deque = deque(maxlen=8)  # (k, t_s, centreline, face_point, force)
@@ -147,9 +174,15 @@ class ManipulatorTwin:
 
     # ------------------------------------------------------------------ mechanics
     @property
+    def true_force_N(self) -> np.ndarray:
+        """The force the tip exerts, (2,) N: the rod's elastic force, relaxed at the last frame
+        solve when the ``creep`` source is on."""
+        return self.force_N if self.creep is None else self._relaxed_N
+
+    @property
     def force_magnitude_N(self) -> float:
-        """|F| of the latest solve, N."""
-        return float(np.hypot(*self.force_N))
+        """True |F| of the latest solve, N (:attr:`true_force_N`)."""
+        return float(np.hypot(*self.true_force_N))
 
     #: Largest stage-coordinate increment of one quasi-static rod solve, m. Between two camera
     #: frames the fast stage can move several millimetres; the frictional contact is path
@@ -198,12 +231,22 @@ class ManipulatorTwin:
                 + con.face_centre_offset_m * self.face.unit_tangent)
 
     def _solve_frame(self, k: int) -> None:
-        res = self.solve_rod(self.insertion_m + self.surface_m)
+        offset, base = self._clamp
+        res = self.solve_rod(self.insertion_m + self.surface_m - offset)
+        r = self.realism
+        centreline = res.centreline_m
+        if r is not None and r.clamp:
+            centreline = centreline + base  # the image shows the holder's displacement
+            self._clamp = clamp_offset_m(self.force_N, r.clamp_stiffness_N_per_m,
+                                         self.face.unit_normal, self.face.unit_direction)
+        if self.creep is not None:
+            self.creep.on_move(self.force_N, self.t_s)
+            self._relaxed_N = self.creep.force_N(self.t_s)
         self._frame_k = k
         self.truth_t_s.append(self.t_s)
-        self.truth_force_N.append(self.force_N.copy())
-        self._frames.append((k, self.t_s, res.centreline_m, self._face_point_m(),
-                             self.force_N.copy()))
+        self.truth_force_N.append(self.true_force_N.copy())
+        self._frames.append((k, self.t_s, centreline, self._face_point_m(),
+                             self.true_force_N.copy()))
 
     def _surface_at(self, t_s: float) -> float:
         if self.hb_amplitude_m == 0.0 or self.hb_rate_hz == 0.0:
@@ -271,15 +314,18 @@ class ManipulatorTwin:
 
     def render_frame(self, frame: tuple) -> np.ndarray:
         """Render a stored frame (noise keyed by its index); truth frame when not rendering."""
-        k, _t, centreline, face_point, force = frame
+        k, t, centreline, face_point, force = frame
         if self.renderer is None:
             return np.array([float(k), force[0], force[1]])
         rng = np.random.default_rng([self.seed, STREAM_CAMERA, int(k)])
-        return self.renderer.render(centreline, face_point, self.face.unit_normal, rng)
+        r = self.realism
+        optics = camera_optics(r, self.seed, int(k), t) if r is not None else {}
+        img = self.renderer.render(centreline, face_point, self.face.unit_normal, rng, **optics)
+        return mjpeg_roundtrip(img, r.mjpeg_quality) if r is not None and r.mjpeg else img
 
     def ground_truth(self) -> dict:
         """True force now (from the latest frame-time solve)."""
-        f = self.force_N
+        f = self.true_force_N
         return {"fx_true_N": float(f[0]), "fy_true_N": float(f[1]),
                 "f_true_N": float(np.hypot(*f)), "insertion_m": self.insertion_m,
                 "surface_m": self.surface_m, "contact": self._state.mode}
@@ -325,7 +371,7 @@ class ManipulatorTwin:
             x += dx_m
             tw.insertion_m = x
             tw.solve_rod(x)
-            f = tw.force_magnitude_N
+            f = float(np.hypot(*tw.force_N))  # the elastic (instantaneous) force
             if f >= force_N and f > prev_f:
                 return self.config.max_speed_m_per_s * (f - prev_f) / (x - prev_x)
             prev_x, prev_f = x, f

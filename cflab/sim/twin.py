@@ -17,9 +17,8 @@ import numpy as np
 from cflab.config import RigConfig
 from cflab.devices import ResumePoint, Rig
 from cflab.sim.effects import (
-    STREAM_EFFECTS,
     ShaftCreep,
-    camera_gain,
+    camera_optics,
     clamp_offset_m,
     frame_exposure_times_s,
     mjpeg_roundtrip,
@@ -157,16 +156,9 @@ class UniplanarTwin:
         if r is None:
             return self.renderer.render(self.centreline_m, self.face_centre_m(), normal, rng,
                                         extras)
-        erng = np.random.default_rng([self.seed, STREAM_EFFECTS, self.camera.frames])
         t = self.clock.now_s()
-        if r.exposure_drift or r.flicker:
-            phase = np.random.default_rng([self.seed, STREAM_EFFECTS]).uniform(0, 2 * np.pi)
-            gain = camera_gain(r, t, erng, phase)
-        else:
-            gain = 1.0
-        optics = {"exposure_gain": gain, "blur_px": r.focus_blur_px if r.focus_blur else 0.0,
-                  "shot_noise_DN_per_e": r.shot_noise_DN_per_e if r.camera_shot_noise else 0.0,
-                  "effects_rng": erng}
+        optics = camera_optics(r, self.seed, self.camera.frames, t)
+        erng = optics["effects_rng"]
         img = self.renderer.render(self.centreline_m, self.face_centre_m(), normal, rng, extras,
                                    **optics)
         if (r.timing_skew or r.rolling_shutter) and self._before_move is not None:
