@@ -99,6 +99,19 @@ def test_sensor_noise_adds_the_stated_force_noise_per_daq_sample():
     assert np.allclose(noisy.mean(axis=0), ideal.mean(axis=0), atol=3 * sd_mean)
 
 
+def test_stage_vibration_adds_the_stated_force_along_the_stage_axis_per_read():
+    ideal = _static_reads(None)
+    shaken = _static_reads(source_config("stage_vibration"))
+    d = shaken - ideal  # the same read streams: the difference is the vibration alone
+    a = np.deg2rad(RigConfig().contact.face_angle_deg)
+    axis = np.array([np.sin(a), -np.cos(a)])  # the face normal in the sensor's x-y (rotated)
+    along = d @ axis
+    across = d @ np.array([-axis[1], axis[0]])
+    assert along.std() == pytest.approx(RealismConfig().stage_vibration_N, rel=0.15)
+    assert across.std() < 0.1 * along.std()  # along the travel axis only
+    assert abs(along.mean()) < 3 * along.std() / np.sqrt(len(along))
+
+
 def test_sensor_drift_follows_the_warm_up_law():
     r = RealismConfig(sensor_drift=True)
     for t_s in (60.0, 600.0, 3000.0):

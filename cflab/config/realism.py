@@ -56,6 +56,18 @@ class RealismConfig(Validated):
     sensor_drift : bool
         Thermal drift of the sensor's zero after the tare: ``drift_N·(1 − exp(−t/τ))`` along
         a seed-fixed direction in the Fx–Fy plane.
+    stage_vibration : bool
+        Residual vibration of the stepper stage at the force read: the sensor reads the
+        inertial force of its tool-side mass (and the contact force's fluctuation) while the
+        frame, exposed at another instant, sees neither — per read, a Gaussian force of rms
+        ``stage_vibration_N`` along the stage's travel axis (one draw per read: the DAQ's
+        4 ms read is short against the stage's vibration period). The thesis waits "a time
+        delay to make sure the vibrations of the rotation does not affect the force sensor
+        reading" (DIGEST.md: the acknowledge after a settling delay) but gives no figure.
+    stage_vibration_N : float
+        The rms force. No published value: a tool-side mass of 10–20 g shaken at 0.2–3 m/s²
+        rms gives 2–60 mN; the stated default 10 mN is an assumption. This is the one
+        parameter the issue allows to be calibrated on Table 3.1 row 2 (:data:`FITTED_PARAMETER`).
     sensor_drift_N, sensor_drift_tau_s : float
         Drift amplitude and warm-up time constant. Assumed: ATI publishes no drift figure for
         the Mini40 (its manuals tell users to re-bias because silicon gauges drift with
@@ -131,6 +143,7 @@ class RealismConfig(Validated):
         "sensor_noise": Flag(), "sensor_noise_N": Real(0.0, 10.0),
         "sensor_drift": Flag(), "sensor_drift_N": Real(0.0, 10.0),
         "sensor_drift_tau_s": Real(0.0, 1e6, lo_open=True),
+        "stage_vibration": Flag(), "stage_vibration_N": Real(0.0, 10.0),
         "creep": Flag(), "creep_fraction": Real(0.0, 1.0, hi_open=True),
         "creep_tau_s": Real(0.0, 1e6, lo_open=True),
         "stick_slip": Flag(), "stick_slip_ratio": Real(1.0, 10.0),
@@ -151,6 +164,8 @@ class RealismConfig(Validated):
     sensor_drift: bool = False
     sensor_drift_N: float = 0.020
     sensor_drift_tau_s: float = 600.0
+    stage_vibration: bool = False
+    stage_vibration_N: float = 0.010
     creep: bool = False
     creep_fraction: float = 0.15
     creep_tau_s: float = 2.0
@@ -203,6 +218,10 @@ SOURCES = (
     Source("sensor_drift", "sensor_drift", "sensor_drift_N",
            "assumed: 20 mN (range 5–50 mN) zero drift, warm-up τ = 600 s; ATI publishes none",
            False),
+    Source("stage_vibration", "stage_vibration", "stage_vibration_N",
+           "no published value: range 2–60 mN rms (a 10–20 g tool side at 0.2–3 m/s² rms); "
+           "RealismConfig's default 10 mN is an assumption, bench_realistic uses the value "
+           "fitted on Table 3.1 row 2 (FITTED_PARAMETER)", False),
     Source("creep", "creep", "creep_fraction",
            "assumed: SLS weight 0.15 (range 0.05–0.3), τ = 2 s (range 0.5–20 s); no relaxation "
            "data of the shaft is published", False),
@@ -229,16 +248,39 @@ SOURCES = (
 )
 
 #: The one parameter without a published value that the issue allows to be calibrated on
-#: Table 3.1 row 2 alone: ``flicker_depth`` (no published value; it acts frame by frame on
-#: what Algorithm 1's fixed threshold sees). Rule, fixed before the scan: row 2's test MAE on a
-#: thesis-size ``bench_realistic`` data set at depths 0.1, 0.3, 0.6, 1.0
-#: (:func:`cflab.experiments.error_budget.fit_on_row_2`, notebook 12 with ``FIT_SCAN``); the
-#: crossing of the thesis's 0.021 N (quoted) is adopted only inside the stated plausible range
-#: 0.02–0.3. ``None``: nothing adopted (every value is then a datasheet value or an assumption).
-#: Outcome of the scan (issue-20 report, seed 0, 2000 samples): row 2's MAE stayed below the
-#: thesis's at every depth up to full modulation (1.0), so there is no crossing and nothing was
-#: adopted.
-FITTED_PARAMETER: dict | None = None
+#: Table 3.1 row 2 alone. History, in order:
+#:
+#: 1. ``flicker_depth`` was chosen first (it acts frame by frame on what Algorithm 1's fixed
+#:    threshold sees). Rule fixed before its scan: row 2's test MAE on a thesis-size
+#:    ``bench_realistic`` data set at depths 0.1, 0.3, 0.6, 1.0; adopt the crossing of the
+#:    thesis's 0.021 N (quoted) only inside 0.02–0.3. Outcome (seed 0, 2000 samples): row 2
+#:    stayed below the thesis at every depth up to full modulation — no crossing, not adopted.
+#: 2. The budget then showed why no camera source can close the gap under the thesis's
+#:    protocol: one loading sweep of 2000 samples makes neighbouring samples nearly the same
+#:    shape, so a regressor interpolates and its MAE sits near the per-sample label scatter.
+#:    ``stage_vibration_N`` (a label scatter with a physical cause the thesis names: the
+#:    stage's vibration at the force read) was added as a source and chosen second. Rule fixed
+#:    before its scan (``fit_on_row_2``, seed 0, 2000 samples, every other source at its
+#:    stated value): values 0.01, 0.02, 0.03, 0.045 N; adopt the crossing of 0.021 N only
+#:    inside the stated plausible range 0.002–0.06 N.
+#:
+#:    Outcome (``python /tmp/fit.py`` of session 27, i.e. ``fit_on_row_2("stage_vibration_N",
+#:    [0.01, 0.02, 0.03, 0.045], n_samples=2000, seeds=(0,))``, 99 s wall): row 2's MAE
+#:    0.0065, 0.0119, 0.0171, 0.0250 N; the crossing, 0.0374 N, lies inside the range and is
+#:    adopted (a 15 g tool side at 2.5 m/s² rms).
+#:
+#: ``None`` would mean nothing adopted (every value a datasheet value or an assumption).
+FITTED_PARAMETER: dict | None = {
+    "parameter": "stage_vibration_N",
+    "value": 0.03744493301568143,
+    "how": "the crossing of Table 3.1 row 2's thesis MAE (0.021 N, quoted) by row 2's test MAE "
+           "on thesis-size bench_realistic data sets (seed 0, 2000 samples) at 0.01, 0.02, "
+           "0.03, 0.045 N rms (0.0065, 0.0119, 0.0171, 0.0250 N), piecewise linear",
+    "scan_values_N": [0.01, 0.02, 0.03, 0.045],
+    "scan_mae_ann_N": [0.006528699625059198, 0.011902267960231099, 0.01705604677171497,
+                       0.02500229669762658],
+    "first_choice": "flicker_depth: no crossing up to depth 1.0, not adopted",
+}
 
 
 def source_config(name: str, base: RealismConfig | None = None) -> RealismConfig:

@@ -73,7 +73,8 @@ class UniplanarTwin:
         self.clock = SimClock()
         self.stage = TwinStage(config.stage, self.clock, on_move=self._on_move)
         self.sensor = TwinForceSensor(config.sensor, self.clock, self.sensor_wrench, self.seed,
-                                      realism=self.realism)
+                                      realism=self.realism,
+                                      vibration_axis=_SENSOR_ROT @ np.array([*normal, 0.0]))
         w, h = config.camera.intrinsics.image_size
         self.camera = TwinCamera(self.render, (w, h), self.seed, self.clock)
         self._reset_mechanics()

@@ -29,6 +29,7 @@ STREAM_SENSOR = 1
 STREAM_CAMERA = 2
 STREAM_DRIFT = 3
 STREAM_TARE = 4
+STREAM_VIBRATION = 6
 
 
 class SimClock:
@@ -118,13 +119,16 @@ class TwinForceSensor:
     realism : RealismConfig, optional
         Bench error sources (:mod:`cflab.config.realism`): ``sensor_noise`` adds white force
         noise to every DAQ sample (as gauge volts, before quantisation and averaging);
-        ``sensor_drift`` adds the thermal zero drift. Default: none.
+        ``sensor_drift`` adds the thermal zero drift; ``stage_vibration`` adds, per read, an
+        inertial force along ``vibration_axis``. Default: none.
+    vibration_axis : (3,) array_like, optional
+        Unit vector of the stage's travel in the sensor's frame (for ``stage_vibration``).
     """
 
     def __init__(self, config: SensorConfig, clock: SimClock,
                  wrench_source: Callable[[], np.ndarray], seed: int,
                  calibration: FTCalibration | None = None,
-                 realism: RealismConfig | None = None) -> None:
+                 realism: RealismConfig | None = None, vibration_axis=None) -> None:
         self.config = config
         self.clock = clock
         self.wrench_source = wrench_source
@@ -140,6 +144,12 @@ class TwinForceSensor:
         self.reads = 0
         self.tares = 0
         self.realism = realism
+        self._vib_axis = None
+        if realism is not None and realism.stage_vibration:
+            if vibration_axis is None:
+                raise ValueError("stage_vibration needs the sensor's vibration_axis")
+            ax = np.asarray(vibration_axis, float)
+            self._vib_axis = ax / np.linalg.norm(ax)
         if realism is not None and realism.sensor_drift:
             a = np.random.default_rng([self.seed, STREAM_DRIFT, 1]).uniform(0, 2 * np.pi)
             self._drift_dir = np.array([np.cos(a), np.sin(a), 0.0, 0.0, 0.0, 0.0])
@@ -160,10 +170,16 @@ class TwinForceSensor:
         Without ``rng`` the noise is keyed by the read counter, which advances.
         """
         cfg = self.config
+        read_k = None
         if rng is None:
             rng = np.random.default_rng([self.seed, STREAM_SENSOR, self.reads])
+            read_k = self.reads
             self.reads += 1
         clean = self._sens @ np.asarray(self.wrench_source(), dtype=float)
+        if self._vib_axis is not None and read_k is not None:  # a sample read (not a tare)
+            vr = np.random.default_rng([self.seed, STREAM_VIBRATION, read_k])
+            f_vib = vr.normal(0.0, self.realism.stage_vibration_N) * self._vib_axis
+            clean = clean + self._sens[:, :3] @ f_vib
         v = clean + self.bias_V(self.clock.now_s())
         samples = v + rng.normal(0.0, cfg.gauge_noise_V, (cfg.samples_per_read, 6))
         r = self.realism
