@@ -264,7 +264,7 @@ SOURCES = (
 #:    stated value): values 0.01, 0.02, 0.03, 0.045 N; adopt the crossing of 0.021 N only
 #:    inside the stated plausible range 0.002–0.06 N.
 #:
-#:    Outcome (``python /tmp/fit.py`` of session 27, i.e. ``fit_on_row_2("stage_vibration_N",
+#:    Outcome (measured with ``fit_on_row_2("stage_vibration_N",
 #:    [0.01, 0.02, 0.03, 0.045], n_samples=2000, seeds=(0,))``, 99 s wall): row 2's MAE
 #:    0.0065, 0.0119, 0.0171, 0.0250 N; the crossing, 0.0374 N, lies inside the range and is
 #:    adopted (a 15 g tool side at 2.5 m/s² rms).
