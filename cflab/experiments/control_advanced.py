@@ -102,13 +102,20 @@ def run_advanced(estimator, run: str, controller: str, pd: PDConfig, model: Plan
 def estimator_name(estimator) -> str:
     """A short label of a loop estimator for the metrics (``zoo elastica``, ``trained``,
     ``trained + direction-aware``, ...)."""
-    if getattr(estimator, "zoo", None) is not None:
+    from cflab.control.direction import DirectionAwareEstimator
+    from cflab.control.loop import TruthFrameEstimator
+    from cflab.models.estimator import ForceEstimator
+    from cflab.models.zoo.methods import FrameEstimator
+
+    if isinstance(estimator, FrameEstimator):
         return f"zoo {estimator.zoo.method}"
-    inner = getattr(estimator, "base", None)
-    if inner is not None and type(estimator).__name__ == "DirectionAwareEstimator":
-        return f"{estimator_name(inner)} + direction-aware"
-    return {"ForceEstimator": "trained", "TruthFrameEstimator": "truth + noise"}.get(
-        type(estimator).__name__, type(estimator).__name__)
+    if isinstance(estimator, DirectionAwareEstimator):
+        return f"{estimator_name(estimator.base)} + direction-aware"
+    if isinstance(estimator, ForceEstimator):
+        return "trained"
+    if isinstance(estimator, TruthFrameEstimator):
+        return "truth + noise"
+    return type(estimator).__name__
 
 
 def loop_elastica(dataset_dir, *, ei_scale: float = 1.0, refine_frames: int = 100,

@@ -337,13 +337,14 @@ def realistic_control(features_ch4, ideal_metrics: dict, *, runs=CONTROL_RUNS, s
     from cflab.config.io import config_to_dict
     from cflab.control.pd import PDConfig
     from cflab.experiments.force_control import run_experiment
+    from cflab.experiments.prepare import estimator_epochs
     from cflab.models.workflow import estimator_from_features
 
     cfg = config or rig_preset("bench_realistic")
     t0 = time.perf_counter()
     trained = estimator_from_features(features_ch4, cfg.camera.intrinsics.image_size,
                                       CH4_ESTIMATOR, camera=config_to_dict(cfg)["camera"],
-                                      seed=seed, epochs=epochs or (40 if quick else 60))
+                                      seed=seed, epochs=estimator_epochs(quick, epochs))
     est_info = {"config": "chapter 4 (skip 10, one hidden layer)",
                 "train_s": time.perf_counter() - t0, "n_samples": int(len(features_ch4)),
                 "test_mae_N": trained.trained.metrics["mae_N"]["mean"],

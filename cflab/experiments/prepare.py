@@ -24,8 +24,8 @@ from cflab.models.estimator import ForceEstimator
 from cflab.models.workflow import train_estimator
 from cflab.rigs import open_rig
 
-__all__ = ["ensure_dataset", "load_or_train_estimator", "run_data_dir", "run_figures_dir",
-           "QUICK_SUBDIR"]
+__all__ = ["ensure_dataset", "estimator_epochs", "load_or_train_estimator", "run_data_dir",
+           "run_figures_dir", "QUICK_SUBDIR"]
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +88,12 @@ def ensure_dataset(path: str | Path, n_samples: int = 2000, *, seed: int = 0,
     return load_dataset(path)
 
 
+def estimator_epochs(quick: bool, epochs: int | None = None) -> int:
+    """Training epochs of the chapter-4 estimator: ``epochs``, else 60 (quick 40);
+    EarlyStopping usually ends sooner."""
+    return epochs or (40 if quick else 60)
+
+
 def load_or_train_estimator(data_dir: str | Path = "data", name: str = "estimator_ch4", *,
                             quick: bool = False, seed: int = 0, epochs: int | None = None,
                             progress: bool = True, preset: str = "ideal") -> ForceEstimator:
@@ -124,7 +130,7 @@ def load_or_train_estimator(data_dir: str | Path = "data", name: str = "estimato
         log.info("acquiring the twin data set %s (%d samples)", ds_path, plan.n_samples)
         with open_rig(config if suffix else None, seed=seed) as rig:
             acquire(rig, ds_path, plan, seed=seed, progress=progress)
-    ep = epochs or (40 if quick else 60)
+    ep = estimator_epochs(quick, epochs)
     log.info("training %s through cflab.models.workflow.train_estimator", folder)
     out = train_estimator(ds_path, seed=seed, epochs=ep, cache_dir=data_dir / "processed",
                           progress=progress)
